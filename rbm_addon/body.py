@@ -1,0 +1,220 @@
+"""SMPL-layout body model: loading and linear blend skinning (SMPL, Loper et al. 2015).
+
+The forward pass is the usual short sequence of named steps: shape blend shapes, joint
+regression, pose blend shapes, rigid joint transforms along the kinematic tree, skinning.
+Coordinates are the model's own (Y up, metres); frames are vectorised.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import RbmModelError
+from .rotations import axis_angle_to_matrix
+
+JOINT_NAMES = (
+    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
+    "left_ankle", "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar",
+    "right_collar", "head", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
+    "left_wrist", "right_wrist", "left_hand", "right_hand",
+)
+SMPL_PARENTS = np.array([-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18,
+                         19, 20, 21])
+NUM_JOINTS = 24
+OPEN_BODY_PATH = os.path.join(os.path.dirname(__file__), "data", "open_body.npz")
+
+# Frames x vertices processed at once by the skinning step (bounds memory to ~100 MB).
+_SKIN_CHUNK = 2_000_000
+
+
+@dataclass
+class BodyOutput:
+    """Result of :meth:`BodyModel.forward`: ``vertices`` [T,V,3], ``joints`` [T,24,3],
+    ``rotations`` [T,24,3,3] (global joint orientations)."""
+
+    vertices: np.ndarray
+    joints: np.ndarray
+    rotations: np.ndarray
+
+
+class BodyModel:
+    """An SMPL-layout body: template, shape and pose blend shapes, joint regressor, skin weights.
+
+    Arrays: ``v_template`` [V,3], ``shapedirs`` [V,3,B], ``posedirs`` [V,3,207] or None,
+    ``J_regressor`` [24,V], ``weights`` [V,24], ``faces`` [F,3], ``parents`` [24] (root -1).
+    """
+
+    def __init__(self, v_template, shapedirs, J_regressor, weights, faces, parents=SMPL_PARENTS,
+                 posedirs=None, name="body"):
+        self.name = str(name)
+        self.v_template = np.asarray(v_template, dtype=np.float64)
+        self.shapedirs = np.asarray(shapedirs, dtype=np.float64)
+        self.J_regressor = np.asarray(J_regressor, dtype=np.float64)
+        self.weights = np.asarray(weights, dtype=np.float64)
+        self.faces = np.asarray(faces, dtype=np.int64)
+        self.parents = np.asarray(parents, dtype=np.int64).copy()
+        self.parents[0] = -1  # SMPL's pkl stores the root's parent as 4294967295
+        self.posedirs = None
+        if posedirs is not None:
+            posedirs = np.asarray(posedirs, dtype=np.float64)
+            if np.any(posedirs):
+                self.posedirs = posedirs
+        self._check()
+
+    def _check(self):
+        v = self.v_template.shape[0]
+        problems = []
+        if self.v_template.shape != (v, 3):
+            problems.append(f"v_template {self.v_template.shape} (want [V,3])")
+        if self.shapedirs.ndim != 3 or self.shapedirs.shape[:2] != (v, 3):
+            problems.append(f"shapedirs {self.shapedirs.shape} (want [V,3,B])")
+        if self.J_regressor.shape != (NUM_JOINTS, v):
+            problems.append(f"J_regressor {self.J_regressor.shape} (want [24,{v}])")
+        if self.weights.shape != (v, NUM_JOINTS):
+            problems.append(f"weights {self.weights.shape} (want [{v},24])")
+        if self.posedirs is not None and self.posedirs.shape != (v, 3, 9 * (NUM_JOINTS - 1)):
+            problems.append(f"posedirs {self.posedirs.shape} (want [{v},3,207])")
+        if self.faces.ndim != 2 or self.faces.shape[1] != 3 or (
+                self.faces.size and (self.faces.min() < 0 or self.faces.max() >= v)):
+            problems.append(f"faces {self.faces.shape} (want [F,3] indices below {v})")
+        if self.parents.shape != (NUM_JOINTS,) or np.any(self.parents[1:] >= np.arange(1, 24)):
+            problems.append("parents (want 24 entries, each parent before its child)")
+        if problems:
+            raise RbmModelError(f"{self.name}: not an SMPL-layout body: " + "; ".join(problems))
+
+    @property
+    def num_betas(self) -> int:
+        return self.shapedirs.shape[2]
+
+    @property
+    def num_vertices(self) -> int:
+        return self.v_template.shape[0]
+
+    @property
+    def joint_names(self) -> tuple:
+        return JOINT_NAMES
+
+    # -- the forward pass, step by step -------------------------------------------------------
+
+    def _betas(self, betas, frames: int) -> np.ndarray:
+        """Betas as [T,B], zero-padded or truncated to the model's B."""
+        b = np.atleast_2d(np.asarray(betas, dtype=np.float64))
+        out = np.zeros((b.shape[0], self.num_betas))
+        k = min(b.shape[1], self.num_betas)
+        out[:, :k] = b[:, :k]
+        return np.broadcast_to(out, (frames, self.num_betas)) if out.shape[0] == 1 else out
+
+    def shaped_vertices(self, betas, vertex_ids=None) -> np.ndarray:
+        """Shape blend shapes: v_template + S·β -> [T,V,3] (or [T,len(ids),3])."""
+        b = self._betas(betas, 1)
+        tmpl, dirs = self.v_template, self.shapedirs
+        if vertex_ids is not None:
+            tmpl, dirs = tmpl[vertex_ids], dirs[vertex_ids]
+        return tmpl[None] + np.einsum("vcb,tb->tvc", dirs, b)
+
+    def rest_joints(self, betas) -> np.ndarray:
+        """Joint regression on the shaped body: [T,24,3] for betas [T,B] ([1,24,3] for [B])."""
+        b = self._betas(betas, 1)
+        j_tmpl = self.J_regressor @ self.v_template
+        j_dirs = np.einsum("jv,vcb->jcb", self.J_regressor, self.shapedirs)
+        return j_tmpl[None] + np.einsum("jcb,tb->tjc", j_dirs, b)
+
+    def joint_transforms(self, rest_joints, local_rot):
+        """Rigid transforms along the tree: global rotations [T,24,3,3], joint positions [T,24,3].
+
+        ``rest_joints`` [T or 1,24,3]; ``local_rot`` [T,24,3,3] relative to each parent.
+        """
+        t = local_rot.shape[0]
+        rest = np.broadcast_to(rest_joints, (t, NUM_JOINTS, 3))
+        rot = np.empty_like(local_rot)
+        pos = np.empty((t, NUM_JOINTS, 3))
+        rot[:, 0], pos[:, 0] = local_rot[:, 0], rest[:, 0]
+        for j in range(1, NUM_JOINTS):
+            p = self.parents[j]
+            rot[:, j] = rot[:, p] @ local_rot[:, j]
+            pos[:, j] = pos[:, p] + np.einsum("tij,tj->ti", rot[:, p], rest[:, j] - rest[:, p])
+        return rot, pos
+
+    def forward(self, betas, pose, trans, vertex_ids=None) -> BodyOutput:
+        """Pose the body: betas [B] or [T,B], pose [T,24,3] axis-angle, trans [T,3].
+
+        With ``vertex_ids`` only those vertices are shaped, posed and skinned (the cheap path
+        for RBM sites); ``vertices`` is then [T,len(vertex_ids),3].
+        """
+        pose = np.asarray(pose, dtype=np.float64).reshape(-1, NUM_JOINTS, 3)
+        t = pose.shape[0]
+        trans = np.broadcast_to(np.asarray(trans, dtype=np.float64).reshape(-1, 3), (t, 3))
+        b = self._betas(betas, t)
+        per_frame_shape = np.asarray(betas).ndim == 2 and np.asarray(betas).shape[0] > 1
+        b_shape = b if per_frame_shape else b[:1]
+
+        ids = slice(None) if vertex_ids is None else np.asarray(vertex_ids, dtype=np.int64)
+        v_shaped = self.shaped_vertices(b_shape, None if vertex_ids is None else ids)
+        rest = self.rest_joints(b_shape)
+        local_rot = axis_angle_to_matrix(pose)
+        rot, pos = self.joint_transforms(rest, local_rot)
+
+        # A_j = G_j · [I, -J_j^rest]: moves a rest-pose point with joint j.
+        a_rot = rot
+        a_trans = pos - np.einsum("tjab,tjb->tja", rot, np.broadcast_to(rest, pos.shape))
+        weights = self.weights[ids]
+        posedirs = None if self.posedirs is None else self.posedirs[ids]
+        pose_feature = (local_rot[:, 1:] - np.eye(3)).reshape(t, -1)
+
+        n_v = weights.shape[0]
+        verts = np.empty((t, n_v, 3))
+        step = max(1, _SKIN_CHUNK // max(n_v, 1))
+        for s in range(0, t, step):
+            e = min(t, s + step)
+            vs = v_shaped if v_shaped.shape[0] == 1 else v_shaped[s:e]
+            if posedirs is not None:
+                vs = vs + np.einsum("vcp,tp->tvc", posedirs, pose_feature[s:e])
+            blend_rot = np.einsum("vj,tjab->tvab", weights, a_rot[s:e])
+            blend_trans = weights @ a_trans[s:e]
+            verts[s:e] = np.einsum("tvab,tvb->tva", blend_rot, np.broadcast_to(vs, (e - s,) + vs.shape[1:])) \
+                + blend_trans + trans[s:e, None]
+        return BodyOutput(vertices=verts, joints=pos + trans[:, None], rotations=rot)
+
+
+def _from_arrays(arrays, name) -> BodyModel:
+    """Build a body from a mapping with SMPL's official key names."""
+    required = ("v_template", "shapedirs", "J_regressor", "weights", "f")
+    missing = [k for k in required if k not in arrays]
+    if missing:
+        raise RbmModelError(f"{name}: missing SMPL keys {missing}; an SMPL model file has "
+                            f"{list(required) + ['posedirs', 'kintree_table']}")
+    kintree = arrays.get("kintree_table")
+    parents = SMPL_PARENTS if kintree is None else np.asarray(kintree)[0].astype(np.int64)
+    return BodyModel(
+        v_template=arrays["v_template"], shapedirs=arrays["shapedirs"],
+        J_regressor=arrays["J_regressor"], weights=arrays["weights"], faces=arrays["f"],
+        parents=parents, posedirs=arrays.get("posedirs"), name=name)
+
+
+def _load_npz(path) -> BodyModel:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError) as exc:
+        raise RbmModelError(f"{path}: cannot read as an npz body model ({exc})") from exc
+    return _from_arrays(arrays, str(path))
+
+
+def load_body(source="open") -> BodyModel:
+    """Load ``"open"`` (the built-in open body) or an SMPL model file (.npz)."""
+    if source == "open":
+        if not os.path.exists(OPEN_BODY_PATH):
+            raise RbmModelError(f"the built-in open body is missing at {OPEN_BODY_PATH}; "
+                                "rebuild it with `python tools/build_open_body.py`")
+        body = _load_npz(OPEN_BODY_PATH)
+        body.name = "open"
+        return body
+    path = os.fspath(source)
+    if not os.path.isfile(path):
+        raise RbmModelError(f"{path}: no such body model file; give 'open' or an SMPL .npz/.pkl")
+    if path.lower().endswith(".npz"):
+        return _load_npz(path)
+    raise RbmModelError(f"{path}: unsupported body model format; supported: 'open' (built in), "
+                        "SMPL .npz (official key names) and SMPL v1.0/v1.1 .pkl")
