@@ -232,3 +232,16 @@ def euler_to_matrix(angles, order: str) -> np.ndarray:
     m = _axis_matrix(order[0], angles[..., 0])
     m = m @ _axis_matrix(order[1], angles[..., 1])
     return m @ _axis_matrix(order[2], angles[..., 2])
+
+
+def quat_continuous(q, axis: int = 0) -> np.ndarray:
+    """Flip signs along ``axis`` so consecutive quaternions lie in the same hemisphere
+    (⟨q_t, q_t-1⟩ >= 0); the rotations are unchanged, interpolation between keys takes the short way."""
+    q = np.moveaxis(_float(q), axis, 0)
+    if q.shape[0] < 2:
+        return np.moveaxis(q.copy(), 0, axis)
+    flips = np.sum(q[1:] * q[:-1], axis=-1, keepdims=True) < 0
+    sign = np.concatenate([np.ones_like(flips[:1], dtype=np.int8),
+                           np.where(flips, -1, 1).astype(np.int8)])
+    sign = np.cumprod(sign, axis=0)
+    return np.moveaxis(q * sign, 0, axis)

@@ -131,3 +131,12 @@ def test_sixd_gram_schmidt_repairs_noise():
 def test_bad_euler_order_is_rbm_error():
     with pytest.raises(RbmError):
         R.euler_to_matrix([0, 0, 0], "XXW")
+
+
+def test_quat_continuous_removes_sign_flips_only():
+    q = R.axis_angle_to_quat(np.linspace(0, 3, 50)[:, None] * np.array([[0.0, 0.0, 1.0]]))
+    flipped = q * np.where(RNG.random((50, 1)) < 0.5, -1.0, 1.0)
+    out = R.quat_continuous(flipped[:, None], axis=0)[:, 0]
+    assert np.all(np.sum(out[1:] * out[:-1], axis=1) > 0)
+    np.testing.assert_allclose(np.abs(np.sum(out * q, axis=1)), 1.0, atol=1e-12)
+    np.testing.assert_allclose(out * out[:1, :1] / q[:1, :1], q, atol=1e-12)
