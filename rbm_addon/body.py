@@ -122,20 +122,8 @@ class BodyModel:
         return j_tmpl[None] + np.einsum("jcb,tb->tjc", j_dirs, b)
 
     def joint_transforms(self, rest_joints, local_rot):
-        """Rigid transforms along the tree: global rotations [T,24,3,3], joint positions [T,24,3].
-
-        ``rest_joints`` [T or 1,24,3]; ``local_rot`` [T,24,3,3] relative to each parent.
-        """
-        t = local_rot.shape[0]
-        rest = np.broadcast_to(rest_joints, (t, NUM_JOINTS, 3))
-        rot = np.empty_like(local_rot)
-        pos = np.empty((t, NUM_JOINTS, 3))
-        rot[:, 0], pos[:, 0] = local_rot[:, 0], rest[:, 0]
-        for j in range(1, NUM_JOINTS):
-            p = self.parents[j]
-            rot[:, j] = rot[:, p] @ local_rot[:, j]
-            pos[:, j] = pos[:, p] + np.einsum("tij,tj->ti", rot[:, p], rest[:, j] - rest[:, p])
-        return rot, pos
+        """Rigid transforms along this body's tree (see :func:`rigid_transforms`)."""
+        return rigid_transforms(self.parents, rest_joints, local_rot)
 
     def forward(self, betas, pose, trans, vertex_ids=None) -> BodyOutput:
         """Pose the body: betas [B] or [T,B], pose [T,24,3] axis-angle, trans [T,3].
@@ -156,26 +144,51 @@ class BodyModel:
         local_rot = axis_angle_to_matrix(pose)
         rot, pos = self.joint_transforms(rest, local_rot)
 
-        # A_j = G_j · [I, -J_j^rest]: moves a rest-pose point with joint j.
-        a_rot = rot
-        a_trans = pos - np.einsum("tjab,tjb->tja", rot, np.broadcast_to(rest, pos.shape))
-        weights = self.weights[ids]
-        posedirs = None if self.posedirs is None else self.posedirs[ids]
-        pose_feature = (local_rot[:, 1:] - np.eye(3)).reshape(t, -1)
-
-        n_v = weights.shape[0]
-        verts = np.empty((t, n_v, 3))
-        step = max(1, _SKIN_CHUNK // max(n_v, 1))
-        for s in range(0, t, step):
-            e = min(t, s + step)
-            vs = v_shaped if v_shaped.shape[0] == 1 else v_shaped[s:e]
-            if posedirs is not None:
-                vs = vs + np.einsum("vcp,tp->tvc", posedirs, pose_feature[s:e])
-            blend_rot = np.einsum("vj,tjab->tvab", weights, a_rot[s:e])
-            blend_trans = weights @ a_trans[s:e]
-            verts[s:e] = np.einsum("tvab,tvb->tva", blend_rot, np.broadcast_to(vs, (e - s,) + vs.shape[1:])) \
-                + blend_trans + trans[s:e, None]
+        if self.posedirs is not None:
+            pose_feature = (local_rot[:, 1:] - np.eye(3)).reshape(t, -1)
+            v_shaped = v_shaped + np.einsum("vcp,tp->tvc", self.posedirs[ids], pose_feature)
+        verts = skin(v_shaped, self.weights[ids], rot, pos, rest) + trans[:, None]
         return BodyOutput(vertices=verts, joints=pos + trans[:, None], rotations=rot)
+
+
+def rigid_transforms(parents, rest_joints, local_rot):
+    """Rigid transforms along a kinematic tree: global rotations [T,J,3,3], joint positions [T,J,3].
+
+    ``rest_joints`` [T or 1,J,3]; ``local_rot`` [T,J,3,3] relative to each parent; parents
+    listed before their children, the root's parent -1.
+    """
+    t, n = local_rot.shape[:2]
+    rest = np.broadcast_to(rest_joints, (t, n, 3))
+    rot = np.empty_like(local_rot)
+    pos = np.empty((t, n, 3), dtype=local_rot.dtype)
+    rot[:, 0], pos[:, 0] = local_rot[:, 0], rest[:, 0]
+    for j in range(1, n):
+        p = parents[j]
+        rot[:, j] = rot[:, p] @ local_rot[:, j]
+        pos[:, j] = pos[:, p] + np.einsum("tij,tj->ti", rot[:, p], rest[:, j] - rest[:, p])
+    return rot, pos
+
+
+def skin(vertices, weights, rot, pos, rest_joints):
+    """Linear blend skinning (SMPL Eq. 2): v' = sum_j w_j G_j [I | -J_j^rest] v.
+
+    ``vertices`` [T or 1,V,3] rest-pose (shaped) points, ``weights`` [V,J], ``rot`` [T,J,3,3]
+    and ``pos`` [T,J,3] from :func:`rigid_transforms`, ``rest_joints`` [T or 1,J,3] -> [T,V,3].
+    """
+    t, n = rot.shape[:2]
+    n_v = weights.shape[0]
+    rest = np.broadcast_to(rest_joints, (t, n, 3))
+    # Per-joint 3x4 transforms A_j = [G_j | p_j - G_j J_j^rest], then blended per vertex.
+    a = np.concatenate([rot, (pos - np.einsum("tjab,tjb->tja", rot, rest))[..., None]], axis=3)
+    out = np.empty((t, n_v, 3), dtype=np.result_type(vertices, rot))
+    step = max(1, _SKIN_CHUNK // max(n_v, 1))
+    for s in range(0, t, step):
+        e = min(t, s + step)
+        vs = vertices if vertices.shape[0] == 1 else vertices[s:e]
+        m = (weights @ a[s:e].reshape(e - s, n, 12)).reshape(e - s, n_v, 3, 4)
+        out[s:e] = (m[..., 0] * vs[..., 0:1] + m[..., 1] * vs[..., 1:2] + m[..., 2] * vs[..., 2:3]
+                    + m[..., 3])
+    return out
 
 
 def _from_arrays(arrays, name) -> BodyModel:
