@@ -1,0 +1,81 @@
+"""Virtual RBM poses from body parameters (paper Sec. 3.2, Eq. 1-3).
+
+Only the site vertices and their one-ring are posed (``BodyModel.forward(vertex_ids=...)``);
+everything else is vectorised over frames.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import RbmLayoutError
+from .rotations import matrix_to_quat
+from .tracks import RigidBodyTracks
+
+
+def _unit(v):
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.maximum(n, 1e-12)
+
+
+def mwa_normals(vertices, corners, owner, count):
+    """Mean-Weighted-by-Angle vertex normals (Jin et al. 2005; paper Sec. 3.2, step 1).
+
+    ``vertices`` [T,K,3]; ``corners`` [P,3] rows of indices into K, each an incident face with
+    the vertex of interest first (face orientation kept); ``owner`` [P] non-decreasing, the
+    output row of each face; ``count`` the number of output normals. Returns [T,count,3]:
+    normalise(Σ_f α_f n̂_f), α_f the face's interior angle at the vertex.
+    """
+    v, a, b = (vertices[:, corners[:, k]] for k in range(3))
+    ea, eb = a - v, b - v
+    face_n = _unit(np.cross(ea, eb))
+    cos = np.sum(_unit(ea) * _unit(eb), axis=-1)
+    angle = np.arccos(np.clip(cos, -1.0, 1.0))
+    weighted = face_n * angle[..., None]
+    starts = np.searchsorted(owner, np.arange(count))
+    return _unit(np.add.reduceat(weighted, starts, axis=1))
+
+
+def site_frames(vertices, binding, local):
+    """Frames F_v of paper Eq. 1 from posed vertices [T,K,3] (K = ``binding.ring_ids``).
+
+    ``local`` maps a global vertex id to its column in ``vertices``. Returns rotations
+    [T,N,3,3] with columns x (MWA normal), y = z × x, z = normalise(x × r) (r from v to the
+    reference facet's centroid), and the vertex positions p_v [T,N,3].
+    """
+    n = len(binding.vertex_ids)
+    x = mwa_normals(vertices, local(binding.incident_corners), binding.incident_site, n)
+    p = vertices[:, local(binding.vertex_ids)]
+    centroid = vertices[:, local(binding.facet_corners)].mean(axis=2)
+    z = _unit(np.cross(x, centroid - p))
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=-1), p
+
+
+def synthesize(body, layout, betas, pose, trans, fps=60.0, binding=None) -> RigidBodyTracks:
+    """Virtual RBM tracks for body parameters (paper Eq. 1-3): T_w^o = T_w^v T_v^o.
+
+    ``betas`` [B] or [T,B], ``pose`` [T,24,3] axis-angle, ``trans`` [T,3]; ``binding`` from
+    ``layout.bind(body)`` (computed here when omitted; pass it to reuse it over many calls).
+    Returns tracks named ``layout.names``: positions and quaternions (w ≥ 0) of each RBM frame
+    F_o in the world, all valid.
+    """
+    binding = layout.bind(body) if binding is None else binding
+    if list(binding.names) != list(layout.names):
+        raise RbmLayoutError(f"synthesis: the site binding is for {binding.names}, the layout "
+                             f"{layout.name!r} has {layout.names}; bind this layout to the body")
+    ring = binding.ring_ids
+    out = body.forward(betas, pose, trans, vertex_ids=ring)
+
+    def local(ids):
+        return np.searchsorted(ring, ids)
+
+    rot_v, p_v = site_frames(out.vertices, binding, local)
+    r_o = np.stack([s.offset_rotation for s in layout.sites])
+    p_o = np.stack([s.offset_translation for s in layout.sites])
+    rot = np.einsum("tnab,nbc->tnac", rot_v, r_o)
+    pos = p_v + np.einsum("tnab,nb->tna", rot_v, p_o)
+    t, n = pos.shape[:2]
+    return RigidBodyTracks(names=list(layout.names), fps=fps, positions=pos,
+                           quaternions=matrix_to_quat(rot), valid=np.ones((t, n), dtype=bool),
+                           metadata={"source": f"synthesis on body {body.name!r}",
+                                     "layout": layout.name, "up_axis": "Y"})
