@@ -1,0 +1,277 @@
+"""Headless command line: ``python -m rbm_addon solve|calibrate ...`` (no Blender needed).
+
+Exit codes: 0 done, 2 usage error (argparse), 3 input error (an :class:`RbmError` about the
+take, the layout or the calibration; its message on one line, no traceback), 4 model error
+(:class:`RbmModelError`: a missing, corrupt or incompatible network or body model).
+Progress goes to stderr; nothing but ``--help`` output goes to stdout.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+from .errors import RbmError, RbmInputError, RbmModelError
+
+EXIT_OK, EXIT_USAGE, EXIT_INPUT, EXIT_MODEL = 0, 2, 3, 4
+PROG = "python -m rbm_addon"
+
+_DESCRIPTION = """\
+Turn a rigid-body-marker (RBM) capture into SMPL body motion, without Blender.
+
+The flow: read the take (C3D with plate markers or 6-DoF bodies, OptiTrack Motive CSV, Vicon CSV,
+Qualisys 6D TSV, generic CSV) -> T-pose calibration (each physical plate's mounting offset, so the
+tracks look like the virtual RBMs the network was trained on) -> the ONNX network -> an AMASS-style
+npz (poses [T,72], trans, betas, mocap_framerate, gender, plus the layout and calibration used)."""
+
+_EPILOG = """\
+exit codes: 0 done, 2 usage error, 3 input error (bad take, layout or calibration),
+4 model error (missing, corrupt or incompatible model)
+
+examples:
+  python -m rbm_addon solve examples/sample_take.c3d --calibration-frame 0 -o out/sample_take.npz
+  python -m rbm_addon calibrate tpose.c3d --calibration-frame 0 -o calibration.json
+  python -m rbm_addon solve take.c3d --calibration calibration.json -o take.npz"""
+
+
+class _Progress:
+    """Timed progress lines on stderr."""
+
+    def __init__(self, stream=None):
+        self.stream = stream or sys.stderr
+        self.t0 = time.perf_counter()
+
+    def __call__(self, message: str):
+        print(f"[{time.perf_counter() - self.t0:7.2f} s] {message}", file=self.stream, flush=True)
+
+
+def _frame_arg(text: str):
+    """``N`` or ``START:STOP`` (a half-open frame range, averaged)."""
+    try:
+        if ":" in text:
+            start, stop = (int(x) for x in text.split(":"))
+            if not 0 <= start < stop:
+                raise ValueError
+            return (start, stop)
+        frame = int(text)
+        if frame < 0:
+            raise ValueError
+        return frame
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"want a frame number N >= 0 or a range START:STOP, got {text!r}") from None
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"want a positive whole number, got {text!r}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = 0.0
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"want a positive number, got {text!r}")
+    return value
+
+
+def _add_take_options(p):
+    p.add_argument("input", metavar="INPUT", help="the take: .c3d, .csv (Motive, Vicon or generic) or .tsv (Qualisys 6D)")
+    p.add_argument("--layout", metavar="LAYOUT", default=None,
+                   help="RBM layout: a preset (rbm-all, A, B, C, D, E, F; paper Table 1) or a layout JSON file; "
+                        "default: the model's layout (rbm-all for the shipped model)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=PROG, description=_DESCRIPTION, epilog=_EPILOG,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    solve = sub.add_parser(
+        "solve", help="solve a take into SMPL motion (AMASS-style npz)",
+        description="Read a take, calibrate it on a T-pose (optional, but needed for real plates), run\n"
+                    "the network and write AMASS-style SMPL motion.",
+        epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _add_take_options(solve)
+    calib = solve.add_mutually_exclusive_group()
+    calib.add_argument("--calibration-frame", metavar="N", type=_frame_arg,
+                       help="calibrate on frame N of INPUT, where the performer stands in a T-pose "
+                            "(or START:STOP to average a range)")
+    calib.add_argument("--calibration", metavar="FILE.json",
+                       help="apply a calibration written earlier by the 'calibrate' command")
+    calib.add_argument("--calibration-take", metavar="T_POSE_FILE",
+                       help="calibrate on frame 0 of another take of the same session (a T-pose take)")
+    solve.add_argument("--model", metavar="PATH.onnx", default=None,
+                       help="ONNX regressor with its .json model card beside it (default: the shipped "
+                            "rbm_addon/models/rbm_all.onnx)")
+    solve.add_argument("--fps", metavar="FPS", type=_positive_float, default=60.0,
+                       help="frame rate of the written motion (default 60); the take is solved at the "
+                            "model's rate and the motion resampled if they differ")
+    solve.add_argument("--threads", metavar="K", type=_positive_int, default=None,
+                       help="onnxruntime threads (default: onnxruntime's choice)")
+    solve.add_argument("-o", "--output", metavar="OUTPUT.npz", required=True,
+                       help="where to write the motion (.npz)")
+
+    cal = sub.add_parser(
+        "calibrate", help="compute a T-pose calibration and write it as JSON",
+        description="Compute each physical RBM's mounting offset from a T-pose frame and write the\n"
+                    "calibration JSON, to apply later with 'solve --calibration FILE.json'.",
+        epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _add_take_options(cal)
+    cal.add_argument("--calibration-frame", metavar="N", type=_frame_arg, default=0,
+                     help="the T-pose frame (default 0), or START:STOP to average a range")
+    cal.add_argument("-o", "--output", metavar="FILE.json", required=True, help="where to write the calibration")
+    return parser
+
+
+# -- the commands -------------------------------------------------------------------------------
+
+def _layout(spec, default_name="rbm-all"):
+    from .exporters import read_text
+    from .layout import RbmLayout, preset
+
+    if spec is None:
+        return preset(default_name)
+    if spec.lower().endswith(".json") or os.path.sep in spec or os.path.isfile(spec):
+        return RbmLayout.from_json(read_text(spec, "layout"), source=spec)
+    return preset(spec)
+
+
+def _check_file(path):
+    if path is not None and not os.path.isfile(path):
+        raise RbmInputError(f"{path}: no such file; check the path")
+
+
+def _read(path, layout, say):
+    from .readers import read_tracks
+
+    _check_file(path)
+    tracks = read_tracks(path, layout=layout)
+    valid = tracks.valid.mean() * 100 if tracks.valid.size else 0.0
+    say(f"read {path}: {tracks.num_frames} frames at {tracks.fps:g} fps, {len(tracks.names)} rigid bodies "
+        f"({valid:.1f}% of samples valid)")
+    return tracks
+
+
+def _calibrate(tracks, layout, frame, say):
+    from .body import load_body
+    from .calibration import calibrate
+
+    cal = calibrate(tracks, layout, load_body("open"), frame)
+    worst = max(range(len(cal.names)), key=lambda i: cal.residuals[i])
+    say(f"calibrated on frame {frame} of {tracks.metadata.get('source', 'the take')}: heading "
+        f"{cal.heading * 57.29577951:.1f}°, plates {1000 * cal.residuals.mean():.1f} mm from their virtual RBMs "
+        f"on average (farthest {cal.names[worst]}: {1000 * cal.residuals[worst]:.1f} mm)")
+    return cal
+
+
+def _output_path(path, suffix, parser_error):
+    if not path.lower().endswith(suffix):
+        parser_error(f"the output must be a {suffix} file, got {path!r}")
+    return path
+
+
+def resample_motion(motion, fps):
+    """``motion`` at ``fps``: joint rotations by slerp and translation linearly (``tracks.resample``)."""
+    import numpy as np
+
+    from .rotations import axis_angle_to_quat, quat_to_axis_angle
+    from .tracks import RigidBodyTracks, SmplMotion, resample
+
+    t = motion.num_frames
+    joints = RigidBodyTracks(names=[f"j{k}" for k in range(24)], fps=motion.fps,
+                             positions=np.broadcast_to(motion.trans[:, None], (t, 24, 3)),
+                             quaternions=axis_angle_to_quat(motion.poses), valid=np.ones((t, 24), bool))
+    out = resample(joints, fps)
+    return SmplMotion(betas=motion.betas, poses=quat_to_axis_angle(out.quaternions), trans=out.positions[:, 0],
+                      fps=fps, gender=motion.gender, metadata=dict(motion.metadata, fps_solved=motion.fps))
+
+
+def _solve(args, parser_error):
+    from .exporters import read_text, write_motion_npz
+    from .solver import load_model, solve
+
+    say = _Progress()
+    output = _output_path(args.output, ".npz", parser_error)
+    for path in (args.input, args.calibration_take, args.calibration):
+        _check_file(path)
+    _, card, model_layout = load_model(args.model, args.threads)
+    layout = _layout(args.layout, model_layout.name)
+    if list(layout.names) != list(model_layout.names):
+        raise RbmInputError(f"--layout {args.layout}: its RBMs {layout.names} are not those the model was "
+                            f"trained on ({model_layout.name}: {model_layout.names}); give --layout "
+                            f"{model_layout.name} or a model trained for this layout")
+    tracks = _read(args.input, layout, say)
+    calibration = None
+    if args.calibration_frame is not None:
+        calibration = _calibrate(tracks, layout, args.calibration_frame, say)
+    elif args.calibration_take is not None:
+        calibration = _calibrate(_read(args.calibration_take, layout, say), layout, 0, say)
+    elif args.calibration is not None:
+        from .calibration import Calibration
+
+        try:
+            calibration = Calibration.from_json(read_text(args.calibration, "calibration"))
+        except RbmError as exc:
+            raise type(exc)(f"{args.calibration}: {exc}") from None
+        say(f"calibration read from {args.calibration}")
+    else:
+        say("no calibration given: solving the tracks as they are (give --calibration-frame N for real plates)")
+    if calibration is not None:
+        tracks = calibration.apply(tracks)
+    say(f"solving {tracks.num_frames} frames ({tracks.num_frames / tracks.fps:.1f} s) with "
+        f"{os.path.basename(args.model or 'rbm_all.onnx')} ({card['layout']}, {card['fps']} fps)")
+    motion = solve(tracks, args.model, threads=args.threads)
+    if abs(motion.fps - args.fps) > 1e-9:
+        motion = resample_motion(motion, args.fps)
+    write_motion_npz(output, motion, layout=layout, calibration=calibration)
+    say(f"wrote {output}: {motion.num_frames} frames at {motion.fps:g} fps")
+    return EXIT_OK
+
+
+def _calibrate_command(args, parser_error):
+    from .exporters import write_json
+
+    say = _Progress()
+    output = _output_path(args.output, ".json", parser_error)
+    layout = _layout(args.layout)
+    cal = _calibrate(_read(args.input, layout, say), layout, args.calibration_frame, say)
+    write_json(output, cal)
+    say(f"wrote {output}")
+    return EXIT_OK
+
+
+def main(argv=None) -> int:
+    """Run the command line; returns the exit code (see the module docstring)."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
+        return int(exc.code or 0)
+
+    def parser_error(message):
+        parser.error(message)
+
+    commands = {"solve": _solve, "calibrate": _calibrate_command}
+    try:
+        return commands[args.command](args, parser_error)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    except RbmModelError as exc:
+        _fail(exc)
+        return EXIT_MODEL
+    except RbmError as exc:
+        _fail(exc)
+        return EXIT_INPUT
+
+
+def _fail(exc):
+    message = " ".join(str(exc).split())
+    print(f"{PROG}: error: {message}", file=sys.stderr, flush=True)
