@@ -1,0 +1,80 @@
+"""Keyframes from numpy arrays, written with ``foreach_set`` (never per-frame ``keyframe_insert``).
+
+Blender 4.4+ (and 5.x, which removed ``Action.fcurves``) store keys in layered actions:
+slot -> layer -> keyframe strip -> channelbag -> F-curves. Blender 4.2-4.3 keep F-curves on the
+action itself. Keys are linear: a dense mocap take needs no Bézier handles, and a gap (invalid
+samples, left unkeyed) is bridged linearly.
+"""
+import bpy
+import numpy as np
+
+LAYERED_ACTIONS = bpy.app.version >= (4, 4, 0)
+_LINEAR = 1  # KeyframeInterpolation enum value of 'LINEAR' (CONSTANT 0, LINEAR 1, BEZIER 2)
+
+
+def new_action(obj, name):
+    """A new empty action assigned to ``obj``; returns ``(action, channels)`` where
+    ``channels.fcurves`` is where the F-curves go (a channelbag, or the action on 4.2-4.3)."""
+    action = bpy.data.actions.new(name)
+    anim = obj.animation_data or obj.animation_data_create()
+    if not LAYERED_ACTIONS:
+        anim.action = action
+        return action, action
+    slot = action.slots.new(id_type='OBJECT', name=obj.name)
+    strip = action.layers.new("Layer").strips.new(type='KEYFRAME')
+    channels = strip.channelbag(slot, ensure=True)
+    anim.action = action
+    anim.action_slot = slot
+    return action, channels
+
+
+def _fcurve(channels, data_path, index, group):
+    if LAYERED_ACTIONS:
+        return channels.fcurves.new(data_path, index=index, group_name=group)
+    return channels.fcurves.new(data_path, index=index, action_group=group)
+
+
+def key_channels(channels, data_path, frames, values, group):
+    """One F-curve per column of ``values`` [K,C] at ``frames`` [K], linear keys."""
+    frames = np.asarray(frames, dtype=np.float32)
+    values = np.asarray(values, dtype=np.float32).reshape(len(frames), -1)
+    co = np.empty((len(frames), 2), dtype=np.float32)
+    co[:, 0] = frames
+    interp = np.full(len(frames), _LINEAR, dtype=np.int32)
+    for i in range(values.shape[1]):
+        fc = _fcurve(channels, data_path, i, group)
+        points = fc.keyframe_points
+        points.add(len(frames))
+        co[:, 1] = values[:, i]
+        points.foreach_set("co", co.ravel())
+        points.foreach_set("interpolation", interp)
+        fc.update()
+
+
+def key_object_transforms(obj, frames, locations, quaternions, valid=None):
+    """Key ``location`` [T,3] and ``rotation_quaternion`` [T,4] of ``obj`` at ``frames`` [T];
+    samples where ``valid`` [T] is False get no key. Returns the new action."""
+    frames = np.asarray(frames, dtype=np.float64)
+    keep = np.ones(len(frames), bool) if valid is None else np.asarray(valid, dtype=bool)
+    obj.rotation_mode = 'QUATERNION'
+    action, channels = new_action(obj, f"{obj.name}Action")
+    group = "Object Transforms"
+    key_channels(channels, "location", frames[keep], np.asarray(locations)[keep], group)
+    key_channels(channels, "rotation_quaternion", frames[keep], np.asarray(quaternions)[keep], group)
+    return action
+
+
+def key_pose_bones(armature_obj, frames, bone_names, local_quaternions, root_locations=None):
+    """Key pose-bone ``rotation_quaternion`` [T,J,4] of ``bone_names`` [J] at ``frames`` [T],
+    and the ``location`` [T,3] of the first (root) bone when given. Values are pose-bone values
+    (bone rest frame; see ``rbm_addon.rig`` for SMPL). Returns the new action."""
+    frames = np.asarray(frames, dtype=np.float64)
+    quats = np.asarray(local_quaternions)
+    action, channels = new_action(armature_obj, f"{armature_obj.name}Action")
+    for j, name in enumerate(bone_names):
+        armature_obj.pose.bones[name].rotation_mode = 'QUATERNION'
+        path = f'pose.bones["{bpy.utils.escape_identifier(name)}"]'
+        if j == 0 and root_locations is not None:
+            key_channels(channels, path + ".location", frames, root_locations, name)
+        key_channels(channels, path + ".rotation_quaternion", frames, quats[:, j], name)
+    return action

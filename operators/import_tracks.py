@@ -1,0 +1,122 @@
+"""import_anim.rbm_tracks: File > Import > Rigid Body Tracks (.c3d/.csv/.tsv).
+
+Every file is read (and gap-filled) first; only when all have been read are the collections
+built and linked, so a file that fails leaves the scene untouched.
+"""
+import json
+import math
+import os
+
+import bpy
+from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatProperty, StringProperty
+from bpy_extras.io_utils import ImportHelper
+
+from ..rbm_addon.cluster_map import load_cluster_map
+from ..rbm_addon.errors import RbmError
+from ..rbm_addon.frames import sample_frames, scene_frame_rate
+from ..rbm_addon.layout import PRESET_NAMES
+from ..rbm_addon.tracks import fill_gaps
+from . import _scene
+
+_LAYOUTS = [('AUTO', "From File", "Rigid bodies as the file names them")] + [
+    (n, n if n != "rbm-all" else "RBM-All", f"RBM layout {n} (paper Table 1)") for n in PRESET_NAMES]
+
+
+class IMPORT_ANIM_OT_rbm_tracks(bpy.types.Operator, ImportHelper):
+    """Import rigid-body tracks (C3D, Motive/Vicon CSV, Qualisys TSV, generic CSV) as keyed Empties"""
+
+    bl_idname = "import_anim.rbm_tracks"
+    bl_label = "Import Rigid Body Tracks"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    filename_ext = ".c3d"
+    filter_glob: StringProperty(default="*.c3d;*.csv;*.tsv;*.gz;*.zip", options={'HIDDEN'})
+    files: CollectionProperty(type=bpy.types.OperatorFileListElement, options={'HIDDEN', 'SKIP_SAVE'})
+    directory: StringProperty(subtype='DIR_PATH', options={'HIDDEN', 'SKIP_SAVE'})
+
+    layout: EnumProperty(name="Layout", items=_LAYOUTS, default='AUTO',
+                         description="RBM layout whose plates group the markers of a marker-only file")
+    cluster_map: StringProperty(name="Cluster Map", subtype='FILE_PATH', default="",
+                                description="JSON file {RBM name: [marker labels]} for marker-only files")
+    up_axis: EnumProperty(name="Up Axis", default='AUTO', items=[
+        ('AUTO', "From File", "What the file says, else the format's convention"),
+        ('Y', "Y Up", "The file's vertical axis is Y"), ('Z', "Z Up", "The file's vertical axis is Z")])
+    units: EnumProperty(name="Units", default='AUTO', items=[
+        ('AUTO', "From File", "What the file says"), ('m', "Metres", ""), ('cm', "Centimetres", ""),
+        ('mm', "Millimetres", "")])
+    max_gap: FloatProperty(name="Fill Gaps Up To", default=0.1, min=0.0, soft_max=1.0,
+                           unit='TIME_ABSOLUTE',
+                           description="Fill invalid runs up to this long (seconds; 0 = none)")
+    set_scene_rate: BoolProperty(name="Set Scene Frame Rate", default=True,
+                                 description="Set the scene's frame rate to the take's")
+    set_frame_range: BoolProperty(name="Set Frame Range", default=True,
+                                  description="Set the scene's frame range to the take")
+
+    def read_options(self):
+        """Keyword arguments of ``read_tracks`` from the operator's settings."""
+        options = {}
+        if self.layout != 'AUTO':
+            options["layout"] = self.layout
+        if self.up_axis != 'AUTO':
+            options["up_axis"] = self.up_axis
+        if self.units != 'AUTO':
+            options["units"] = self.units
+        if self.cluster_map:
+            options["clusters"] = load_cluster_map(bpy.path.abspath(self.cluster_map))
+        return options
+
+    def paths(self):
+        if self.files and self.directory:
+            return [os.path.join(self.directory, f.name) for f in self.files if f.name]
+        return [self.filepath]
+
+    def execute(self, context):
+        from ..rbm_addon.readers import read_tracks  # the readers load lazily, as io_anim_bvh's worker
+
+        paths = self.paths()
+        try:
+            options = self.read_options()
+            takes = [read_tracks(p, **options) for p in paths]
+            if self.max_gap > 0:
+                takes = [fill_gaps(t, self.max_gap) for t in takes]
+        except RbmError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+
+        scene = context.scene
+        if self.set_scene_rate:
+            scene.render.fps, scene.render.fps_base = scene_frame_rate(takes[0].fps)
+        scene_fps = scene.render.fps / scene.render.fps_base
+        start = scene.frame_start
+        built, last = [], start
+        try:
+            for path, tracks in zip(paths, takes):
+                frames = sample_frames(tracks.num_frames, tracks.fps, scene_fps, start)
+                props = {"rbm_source": path, "rbm_fps": tracks.fps, "rbm_frame_start": float(start),
+                         "rbm_read_options": json.dumps({k: v for k, v in options.items() if k != "clusters"}),
+                         "rbm_metadata": json.dumps(tracks.metadata, default=str)}
+                if self.cluster_map:
+                    props["rbm_cluster_map"] = bpy.path.abspath(self.cluster_map)
+                built.append(_scene.take_collection(_take_name(path), tracks, frames, props))
+                last = max(last, frames[-1] if len(frames) else start)
+        except Exception:
+            for _, made in built:
+                _scene.remove_ids(made)
+            raise
+        for collection, _ in built:
+            scene.collection.children.link(collection)
+        if self.set_frame_range:
+            scene.frame_end = max(start, math.ceil(last - 1e-6))
+        bodies = sum(len(t.names) for t in takes)
+        self.report({'INFO'}, f"Imported {len(takes)} take(s), {bodies} rigid bodies")
+        return {'FINISHED'}
+
+
+def _take_name(path):
+    name = os.path.basename(path)
+    for ext in (".gz", ".zip"):
+        name = name[:-len(ext)] if name.lower().endswith(ext) else name
+    return os.path.splitext(name)[0] or name
+
+
+CLASSES = (IMPORT_ANIM_OT_rbm_tracks,)

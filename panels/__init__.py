@@ -1,0 +1,1 @@
+"""UI: View3D > Sidebar > "RBM" panels, menu entries, the preferences."""
