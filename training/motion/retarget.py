@@ -1,0 +1,181 @@
+"""Rest-pose-aware retargeting of a source skeleton onto the SMPL joint tree of a body.
+
+Each SMPL joint j follows its mapped source joint b with the rest-pose difference taken out:
+G_smpl_j(t) = G_src_b(t) · G_src_b(rest)^-1 · G_smpl_j(rest), with G_smpl_j(rest) = I (the SMPL
+T-pose) and G_src_b(rest) the source frame in the pose where the source skeleton matches the SMPL
+T-pose bone directions. That pose is reached from a reference pose of the source (its T-pose
+frame, else its all-zero pose, else its frame closest to a T-pose) by one root alignment and, per
+joint, the smallest rotation taking its bone direction onto the SMPL one (two directions for the
+pelvis and the chest). Local rotations are G_parent^T G_child. Root translation is the source root
+position scaled by leg length (SMPL / source). The result is resampled to 60 Hz.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from rbm_addon.body import JOINT_NAMES, SMPL_PARENTS
+from rbm_addon.rotations import (axis_angle_to_matrix, axis_angle_to_quat, matrix_to_axis_angle,
+                                 quat_to_axis_angle, slerp)
+from rbm_addon.tracks import SmplMotion
+
+from .skeletons import DIALECTS
+from .source import SourceMotion
+
+TARGET_FPS = 60.0
+# Bone directions (pairs of SMPL joints) that fix each joint's rest alignment; the first is met
+# exactly, the second (if any) fixes the twist about it.
+SMPL_DIRECTIONS = {
+    "pelvis": (("right_hip", "left_hip"), ("pelvis", "spine3")),
+    "spine1": (("spine1", "spine2"),), "spine2": (("spine2", "spine3"),),
+    "spine3": (("spine3", "neck"), ("right_shoulder", "left_shoulder")),
+    "neck": (("neck", "head"),), "head": (("head", "head_end"),),
+    **{f"{s}_{k}": ((f"{s}_{k}", f"{s}_{c}"),) for s in ("left", "right") for k, c in (
+        ("hip", "knee"), ("knee", "ankle"), ("ankle", "foot"), ("foot", "foot_end"),
+        ("collar", "shoulder"), ("shoulder", "elbow"), ("elbow", "wrist"), ("wrist", "hand"))},
+}
+# Tips of the SMPL end joints: 10 cm straight up from the head, 5 cm forward from the toes.
+_END_OFFSETS = {"head_end": ("head", (0, 0.1, 0)), "left_foot_end": ("left_foot", (0, 0, 0.05)),
+                "right_foot_end": ("right_foot", (0, 0, 0.05))}
+# A zero pose whose bones stray further than this from the T-pose is not used as the rest pose.
+_MAX_ZERO_POSE_DEVIATION = np.deg2rad(100.0)
+
+
+def smpl_points(body) -> dict:
+    """SMPL rest joints (β = 0, T-pose) by name, with the end pseudo joints."""
+    joints = body.rest_joints(np.zeros(body.num_betas))[0]
+    pts = dict(zip(JOINT_NAMES, joints))
+    for name, (base, off) in _END_OFFSETS.items():
+        pts[name] = pts[base] + np.asarray(off, dtype=float)
+    return pts
+
+
+def _unit(v):
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+def _frame(primary, secondary):
+    """Orthonormal frame [...,3,3] (columns): primary, primary x secondary, and their cross."""
+    a = _unit(primary)
+    b = _unit(np.cross(a, secondary))
+    return np.stack([a, b, np.cross(a, b)], axis=-1)
+
+
+def swing(a, b):
+    """Smallest rotation [...,3,3] taking direction a onto direction b (180°: about a perpendicular)."""
+    a, b = _unit(np.asarray(a, float)), _unit(np.asarray(b, float))
+    axis = np.cross(a, b)
+    s, c = np.linalg.norm(axis, axis=-1, keepdims=True), np.sum(a * b, -1, keepdims=True)
+    perp = np.cross(a, np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0, 0], [0, 1.0, 0]))
+    axis = np.where(s > 1e-9, axis / np.maximum(s, 1e-12), _unit(perp))
+    angle = np.arctan2(s, c)
+    return axis_angle_to_matrix(axis * angle)
+
+
+def align(src_dirs, dst_dirs):
+    """Rotation taking source directions onto SMPL ones: the first exactly, the second in its plane."""
+    if len(src_dirs) == 1:
+        return swing(src_dirs[0], dst_dirs[0])
+    fs, fd = _frame(*src_dirs[:2]), _frame(*dst_dirs[:2])
+    return fd @ np.swapaxes(fs, -1, -2)
+
+
+def _pairs(dialect, joint, src_pos, smpl):
+    """(source directions, SMPL directions) for a joint's alignment; empty when unmapped."""
+    src, dst = [], []
+    for a, b in SMPL_DIRECTIONS[joint]:
+        sa, sb = dialect.pos.get(a), dialect.pos.get(b)
+        if sa is None or sb is None:
+            continue
+        d = src_pos[..., sb, :] - src_pos[..., sa, :]
+        if np.all(np.linalg.norm(d, axis=-1) > 1e-9):
+            src.append(d)
+            dst.append(smpl[b] - smpl[a])
+    return src, dst
+
+
+def _indexed(dialect, src: SourceMotion) -> "object":
+    """The dialect with joint names replaced by source indices."""
+    idx = {n: i for i, n in enumerate(src.names)}
+    return type("Ix", (), {"pos": {k: idx[v] for k, v in dialect.pos.items() if v is not None},
+                           "orient": {k: (None if v is None else idx[v])
+                                      for k, v in dialect.orient.items()}})
+
+
+def _primary_deviation(ix, rot_pos, smpl):
+    """Per reference pose [...]: worst angle between a bone and its SMPL direction after root alignment."""
+    src_d, dst_d = _pairs(ix, "pelvis", rot_pos, smpl)
+    root = align(src_d, dst_d)
+    worst = np.zeros(rot_pos.shape[:-2])
+    for j in JOINT_NAMES[1:]:
+        if ix.orient.get(j) is None:
+            continue
+        s, d = _pairs(ix, j, rot_pos, smpl)
+        if s:
+            v = np.einsum("...ij,...j->...i", root, s[0])
+            cos = np.sum(_unit(v) * _unit(d[0]), -1)
+            worst = np.maximum(worst, np.arccos(np.clip(cos, -1, 1)))
+    return worst
+
+
+def reference_pose(src: SourceMotion, ix, smpl):
+    """(rotations [J,3,3], positions [J,3], kind): the source pose aligned onto the SMPL T-pose."""
+    if src.tpose_rotations is not None:
+        return src.tpose_rotations, src.tpose_positions, "tpose_frame"
+    if _primary_deviation(ix, src.zero_positions, smpl) < _MAX_ZERO_POSE_DEVIATION:
+        return src.zero_rotations, src.zero_positions, "zero_pose"
+    t = int(np.argmin(_primary_deviation(ix, src.positions, smpl)))
+    return src.rotations[t], src.positions[t], f"frame_{t}"
+
+
+def leg_length(points) -> float:
+    """Mean over both legs of hip-knee + knee-ankle (points: name -> [3])."""
+    return float(np.mean([np.linalg.norm(points[f"{s}_hip"] - points[f"{s}_knee"])
+                          + np.linalg.norm(points[f"{s}_knee"] - points[f"{s}_ankle"])
+                          for s in ("left", "right")]))
+
+
+def retarget(src: SourceMotion, body, fps: float = TARGET_FPS) -> SmplMotion:
+    """Retarget a :class:`SourceMotion` onto ``body``'s SMPL tree at β = 0 -> :class:`SmplMotion` at ``fps``."""
+    dialect = DIALECTS[src.dialect]
+    ix = _indexed(dialect, src)
+    smpl = smpl_points(body)
+    ref_rot, ref_pos, kind = reference_pose(src, ix, smpl)
+    root = align(*_pairs(ix, "pelvis", ref_pos, smpl))
+    ref_rot, ref_pos = root @ ref_rot, ref_pos @ root.T
+
+    t = src.num_frames
+    glob = np.empty((t, 24, 3, 3))
+    for j, name in enumerate(JOINT_NAMES):
+        b = ix.orient.get(name)
+        s_dirs, d_dirs = _pairs(ix, name, ref_pos, smpl) if b is not None else ([], [])
+        if b is None:
+            glob[:, j] = glob[:, SMPL_PARENTS[j]]
+            continue
+        rest = (align(s_dirs, d_dirs) if s_dirs else np.eye(3)) @ ref_rot[b]
+        glob[:, j] = src.rotations[:, b] @ rest.T
+    local = np.einsum("tjba,tjbc->tjac", glob[:, SMPL_PARENTS[1:]], glob[:, 1:])
+    poses = np.concatenate([matrix_to_axis_angle(glob[:, :1]), matrix_to_axis_angle(local)], axis=1)
+
+    src_pts = {k: ref_pos[v] for k, v in ix.pos.items()}
+    scale = leg_length(smpl) / leg_length(src_pts)
+    trans = scale * src.positions[:, ix.pos["pelvis"]] - smpl["pelvis"]
+    motion = SmplMotion(betas=np.zeros(10), poses=poses, trans=trans, fps=src.fps, metadata={
+        **src.metadata, "dialect": src.dialect, "source_fps": src.fps, "rest_reference": kind,
+        "translation_scale": scale, "metres_per_unit": src.metres_per_unit})
+    return resample(motion, fps)
+
+
+def resample(motion: SmplMotion, fps: float) -> SmplMotion:
+    """Resample to ``fps``: slerp between neighbouring frames' joint rotations, lerp of translation."""
+    if abs(motion.fps - fps) < 1e-9:
+        return motion
+    n = int(np.floor((motion.num_frames - 1) * fps / motion.fps + 1e-9)) + 1
+    x = np.arange(n) * motion.fps / fps
+    i0 = np.minimum(np.floor(x).astype(int), motion.num_frames - 1)
+    i1 = np.minimum(i0 + 1, motion.num_frames - 1)
+    w = x - i0
+    q = axis_angle_to_quat(motion.poses)
+    poses = quat_to_axis_angle(slerp(q[i0], q[i1], w[:, None]))
+    trans = motion.trans[i0] * (1 - w[:, None]) + motion.trans[i1] * w[:, None]
+    return SmplMotion(betas=motion.betas, poses=poses, trans=trans, fps=fps, gender=motion.gender,
+                      metadata=dict(motion.metadata))
