@@ -7,6 +7,7 @@ Coordinates are the model's own (Y up, metres); frames are vectorised.
 from __future__ import annotations
 
 import os
+import pickle
 from dataclasses import dataclass
 
 import numpy as np
@@ -215,8 +216,131 @@ def _load_npz(path) -> BodyModel:
     return _from_arrays(arrays, str(path))
 
 
+class _ChumpyArray:
+    """Stand-in for a chumpy ``Ch`` object in an SMPL pkl: keeps only its value ``x``."""
+
+    def __setstate__(self, state):
+        if isinstance(state, tuple):          # (dict state, slot state)
+            state = state[0]
+        self.x = state.get("x") if isinstance(state, dict) else None
+
+    def value(self, where):
+        if self.x is None:
+            raise RbmModelError(f"{where}: a chumpy expression without a stored value; load the model "
+                                "once with chumpy and save its arrays as an SMPL .npz")
+        return np.asarray(self.x)
+
+
+class _SparseMatrix:
+    """Stand-in for a scipy.sparse csc/csr matrix in an SMPL pkl: rebuilds the dense array."""
+
+    def __setstate__(self, state):
+        self.state = state[0] if isinstance(state, tuple) else state
+
+    def value(self, where):
+        st = self.state
+        try:
+            shape = tuple(int(n) for n in st.get("_shape", st.get("shape")))
+            data, indices, indptr = (np.asarray(st[k]) for k in ("data", "indices", "indptr"))
+            dense = np.zeros(shape)
+            major = np.repeat(np.arange(len(indptr) - 1), np.diff(indptr))
+            if self.column_major:
+                np.add.at(dense, (indices, major), data)
+            else:
+                np.add.at(dense, (major, indices), data)
+        except (AttributeError, KeyError, TypeError, ValueError, IndexError) as exc:
+            raise RbmModelError(f"{where}: malformed sparse matrix ({exc})") from exc
+        return dense
+
+
+class _CscMatrix(_SparseMatrix):
+    column_major = True
+
+
+class _CsrMatrix(_SparseMatrix):
+    column_major = False
+
+
+def _reconstructor(cls, base, state):
+    """copyreg._reconstructor, limited to the stand-ins (protocol 0/1 pickles)."""
+    if base is not object or cls not in (_ChumpyArray, _CscMatrix, _CsrMatrix):
+        raise pickle.UnpicklingError(f"copyreg._reconstructor({cls}, {base}) is not allowed")
+    return cls.__new__(cls)
+
+
+def _frombuffer(buf, dtype, shape, order):
+    return np.frombuffer(buf, dtype=dtype).reshape(shape, order=order).copy()
+
+
+def _codecs_encode(text, encoding="utf-8"):
+    """_codecs.encode, which Python 3 uses for bytes in protocol 0-2 pickles (strings only)."""
+    if not isinstance(text, str):
+        raise pickle.UnpicklingError("_codecs.encode of a non-string is not allowed")
+    return text.encode(encoding)
+
+
+_RECONSTRUCT = np.ndarray.__reduce__(np.zeros(0))[0]   # numpy's own, wherever it lives
+_SCALAR = np.float64(0).__reduce__()[0]
+_PICKLE_GLOBALS = {
+    ("numpy.core.multiarray", "_reconstruct"): _RECONSTRUCT,
+    ("numpy._core.multiarray", "_reconstruct"): _RECONSTRUCT,
+    ("numpy.core.multiarray", "scalar"): _SCALAR,
+    ("numpy._core.multiarray", "scalar"): _SCALAR,
+    ("numpy.core.numeric", "_frombuffer"): _frombuffer,
+    ("numpy._core.numeric", "_frombuffer"): _frombuffer,
+    ("numpy", "ndarray"): np.ndarray,
+    ("numpy", "dtype"): np.dtype,
+    ("scipy.sparse.csc", "csc_matrix"): _CscMatrix,
+    ("scipy.sparse._csc", "csc_matrix"): _CscMatrix,
+    ("scipy.sparse.csr", "csr_matrix"): _CsrMatrix,
+    ("scipy.sparse._csr", "csr_matrix"): _CsrMatrix,
+    ("copy_reg", "_reconstructor"): _reconstructor,
+    ("copyreg", "_reconstructor"): _reconstructor,
+    ("__builtin__", "object"): object,
+    ("builtins", "object"): object,
+    ("__builtin__", "set"): set,
+    ("builtins", "set"): set,
+    ("_codecs", "encode"): _codecs_encode,
+}
+
+
+class _SmplUnpickler(pickle.Unpickler):
+    """Unpickler that resolves only the globals an SMPL v1.0/v1.1 pkl needs (numpy arrays, chumpy
+    ``Ch`` objects, scipy.sparse csc/csr matrices) to numpy or to local stand-ins; any other
+    global is refused, so no code named by the file can run."""
+
+    def __init__(self, fh, path):
+        super().__init__(fh, encoding="latin1")   # py2 pickles: byte strings as latin-1
+        self.path = path
+
+    def find_class(self, module, name):
+        if (module, name) in _PICKLE_GLOBALS:
+            return _PICKLE_GLOBALS[(module, name)]
+        if module == "chumpy" or module.startswith("chumpy."):
+            return _ChumpyArray
+        raise RbmModelError(f"{self.path}: refused to load: the pickle asks for {module}.{name}, which "
+                            "an SMPL model file never needs (only numpy, chumpy and scipy.sparse "
+                            "classes are allowed); use the official SMPL .pkl or an .npz")
+
+
+def _load_pkl(path) -> BodyModel:
+    """An SMPL v1.0/v1.1 .pkl without chumpy or scipy (restricted unpickler, see DESIGN.md)."""
+    try:
+        with open(path, "rb") as fh:
+            data = _SmplUnpickler(fh, path).load()
+    except RbmModelError:
+        raise
+    except Exception as exc:  # any malformed byte stream: pickle raises many kinds
+        raise RbmModelError(f"{path}: cannot read as an SMPL .pkl ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(data, dict):
+        raise RbmModelError(f"{path}: an SMPL .pkl holds a dict of arrays, this one a {type(data).__name__}")
+    arrays = {k: v.value(f"{path} [{k}]") if isinstance(v, (_ChumpyArray, _SparseMatrix)) else v
+              for k, v in data.items()}
+    return _from_arrays(arrays, str(path))
+
+
 def load_body(source="open") -> BodyModel:
-    """Load ``"open"`` (the built-in open body) or an SMPL model file (.npz)."""
+    """Load ``"open"`` (the built-in open body) or an SMPL model file (.npz, or v1.0/v1.1 .pkl)."""
     if source == "open":
         if not os.path.exists(OPEN_BODY_PATH):
             raise RbmModelError(f"the built-in open body is missing at {OPEN_BODY_PATH}; "
@@ -229,5 +353,7 @@ def load_body(source="open") -> BodyModel:
         raise RbmModelError(f"{path}: no such body model file; give 'open' or an SMPL .npz/.pkl")
     if path.lower().endswith(".npz"):
         return _load_npz(path)
+    if path.lower().endswith(".pkl"):
+        return _load_pkl(path)
     raise RbmModelError(f"{path}: unsupported body model format; supported: 'open' (built in), "
                         "SMPL .npz (official key names) and SMPL v1.0/v1.1 .pkl")
