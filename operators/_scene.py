@@ -70,6 +70,7 @@ def add_shape_keys(obj, basis, deltas, names, slider=5.0):
         key = obj.shape_key_add(name=name, from_mix=False)
         key.data.foreach_set("co", np.asarray(basis + delta, dtype=np.float32).ravel())
         key.slider_min, key.slider_max = -slider, slider
+        key.value = 0.0
 
 
 def shape_key_values(obj, names):

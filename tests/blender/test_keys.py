@@ -1,0 +1,96 @@
+"""Keying with foreach_set: keys read back equal the inputs; invalid samples get no key;
+the evaluated scene shows the keyed values. Prints the time of 24 bones x 10k frames."""
+import importlib
+import time
+
+import bpy
+import numpy as np
+import pytest
+
+from conftest import MODULE
+from rbm_addon import rotations as R
+from rbm_addon.body import JOINT_NAMES, SMPL_PARENTS
+
+RNG = np.random.default_rng(11)
+
+
+@pytest.fixture
+def keys(extension):
+    return importlib.import_module(MODULE + ".operators._keys")
+
+
+@pytest.fixture
+def scene_mod(extension):
+    return importlib.import_module(MODULE + ".operators._scene")
+
+
+def fcurve_points(action, obj):
+    """{(data_path, index): co [K,2]} of the action bound to ``obj`` (either API)."""
+    if hasattr(action, "layers"):
+        slot = obj.animation_data.action_slot
+        fcurves = action.layers[0].strips[0].channelbag(slot).fcurves
+    else:
+        fcurves = action.fcurves
+    out = {}
+    for fc in fcurves:
+        co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
+        fc.keyframe_points.foreach_get("co", co)
+        out[(fc.data_path, fc.array_index)] = co.reshape(-1, 2)
+    return out
+
+
+def test_object_keys_read_back_and_skip_invalid(keys, empty_scene):
+    t = 200
+    frames = 1.0 + np.arange(t) * 0.5
+    loc = RNG.normal(size=(t, 3))
+    quat = R.quat_continuous(R.quat_normalize(RNG.normal(size=(t, 4))))
+    valid = RNG.random(t) > 0.2
+    obj = bpy.data.objects.new("rb", None)
+    empty_scene.collection.objects.link(obj)
+    action = keys.key_object_transforms(obj, frames, loc, quat, valid)
+
+    points = fcurve_points(action, obj)
+    assert len(points) == 7
+    for i in range(3):
+        np.testing.assert_array_equal(points[("location", i)][:, 0], frames[valid].astype(np.float32))
+        np.testing.assert_allclose(points[("location", i)][:, 1], loc[valid, i], atol=1e-6)
+    for i in range(4):
+        np.testing.assert_allclose(points[("rotation_quaternion", i)][:, 1], quat[valid, i], atol=1e-6)
+
+    for k in np.flatnonzero(valid)[::37]:
+        empty_scene.frame_set(int(frames[k]), subframe=float(frames[k] % 1))
+        np.testing.assert_allclose(obj.location, loc[k], atol=1e-5)
+        np.testing.assert_allclose(obj.rotation_quaternion, quat[k], atol=1e-5)
+
+
+def make_armature(scene_mod, scene):
+    arm = bpy.data.armatures.new("keys_arm")
+    obj = bpy.data.objects.new("keys_arm", arm)
+    scene.collection.objects.link(obj)
+    heads = np.cumsum(RNG.normal(scale=0.1, size=(24, 3)), axis=0)
+    scene_mod.set_edit_bones(bpy.context, obj, JOINT_NAMES, heads, heads + [0, 0, 0.1], SMPL_PARENTS)
+    return obj
+
+
+def test_pose_bone_keys_24_bones_10k_frames(keys, scene_mod, empty_scene):
+    t = 10_000
+    obj = make_armature(scene_mod, empty_scene)
+    frames = 1.0 + np.arange(t, dtype=np.float64)
+    quats = R.quat_continuous(R.quat_normalize(RNG.normal(size=(t, 24, 4))), axis=0)
+    root = RNG.normal(size=(t, 3))
+    start = time.perf_counter()
+    action = keys.key_pose_bones(obj, frames, JOINT_NAMES, quats, root)
+    seconds = time.perf_counter() - start
+    print(f"\nkey_pose_bones: 24 bones x {t} frames ({24 * 4 + 3} F-curves) in {seconds:.3f} s")
+
+    points = fcurve_points(action, obj)
+    assert len(points) == 24 * 4 + 3
+    np.testing.assert_allclose(points[('pose.bones["pelvis"].location', 2)][:, 1], root[:, 2], atol=1e-6)
+    np.testing.assert_allclose(points[('pose.bones["left_wrist"].rotation_quaternion', 3)][:, 1],
+                               quats[:, 20, 3], atol=1e-6)
+    for k in (0, 4321, t - 1):
+        empty_scene.frame_set(int(frames[k]))
+        for j in (0, 7, 23):
+            pb = obj.pose.bones[JOINT_NAMES[j]]
+            np.testing.assert_allclose(pb.rotation_quaternion, quats[k, j], atol=1e-6)
+        np.testing.assert_allclose(obj.pose.bones["pelvis"].location, root[k], atol=1e-6)
