@@ -116,17 +116,17 @@ POSE_REPRESENTATION = {"geodesic": "aa", "mse_aa": "aa", "orth6d": "6d"}
 
 
 class SmplLoss:
-    """Paper Eq. 14: λβ·MSE(β) + λθ·L_θ + λγ·MSE(γ).
+    """Paper Eq. 14: λβ·MSE(β) + λθ·L_θ + λγ·MSE(γ), L_θ named by ``pose`` (see POSE_LOSSES).
 
     ``__call__(pred, target)`` takes dicts with ``betas`` [B,T,10] (target [B,10] or [B,T,10]),
     ``pose`` (raw network output) / ``pose`` [B,T,24,3] axis-angle, ``trans`` [B,T,3];
     returns a dict of the weighted ``total`` and the unweighted parts.
     """
 
-    def __init__(self, pose_loss="geodesic", w_beta=1.0, w_pose=1.0, w_trans=1.0):
-        if pose_loss not in POSE_LOSSES:
-            raise ValueError(f"unknown pose loss {pose_loss!r}; choose one of {sorted(POSE_LOSSES)}")
-        self.pose_loss = pose_loss
+    def __init__(self, pose="geodesic", w_beta=1.0, w_pose=1.0, w_trans=1.0):
+        if pose not in POSE_LOSSES:
+            raise ValueError(f"unknown pose loss {pose!r}; choose one of {sorted(POSE_LOSSES)}")
+        self.pose_loss = pose
         self.w_beta, self.w_pose, self.w_trans = float(w_beta), float(w_pose), float(w_trans)
 
     def __call__(self, pred: dict, target: dict) -> dict:

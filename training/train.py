@@ -1,0 +1,233 @@
+"""Train an RBM regressor: ``python -m training.train --config training/configs/rbm_all_geo.json``.
+
+Options: ``--resume`` (continue ``last.pt`` of the run), ``--budget-minutes`` (total wall-clock
+training time, resumed runs included; overrides the config), ``--threads`` (torch intra-op
+threads), ``--max-steps``. The run folder ``.cache/runs/<name>/`` holds ``last.pt``, ``best.pt``
+(lowest validation loss), ``history.json`` and the config. Adam with the paper's schedule
+(lr × 0.8 at every tenth of the budget; the paper decays every 100 of 1000 epochs).
+Validation windows come from the performers in ``training.motion.VALIDATION_PERFORMERS`` only.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+
+from rbm_addon.features import feature_size
+
+from .dataset import Augment, WindowSampler, build_cache, feature_stats
+from .losses import SmplLoss, axis_angle_to_quat
+from .models import build_model, count_flops
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CACHE = os.path.join(ROOT, ".cache")
+
+
+def load_config(path) -> dict:
+    with open(path, encoding="utf-8") as fh:
+        config = json.load(fh)
+    config.setdefault("name", os.path.splitext(os.path.basename(path))[0])
+    return config
+
+
+def to_torch(batch: dict) -> dict:
+    return {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in batch.items()}
+
+
+def predict(model, batch: dict) -> dict:
+    betas, pose, trans = model.forward_raw(batch["features"])
+    return {"betas": betas, "pose": pose, "trans": trans}
+
+
+def train_step(model, loss_fn, optimizer, batch: dict) -> dict:
+    """One optimisation step on a torch batch; returns the loss parts as floats."""
+    model.train()
+    parts = loss_fn(predict(model, batch), batch)
+    optimizer.zero_grad(set_to_none=True)
+    parts["total"].backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+    optimizer.step()
+    return {k: float(v) for k, v in parts.items()}
+
+
+@torch.no_grad()
+def validate(model, loss_fn, batches) -> dict:
+    """Mean loss parts, joint angle error (deg) and translation error (mm) over fixed batches."""
+    model.eval()
+    sums, count = {}, 0
+    for batch in batches:
+        raw = predict(model, batch)
+        parts = {k: float(v) for k, v in loss_fn(raw, batch).items()}
+        _, pose, trans = model(batch["features"])
+        dot = (axis_angle_to_quat(pose) * axis_angle_to_quat(batch["pose"])).sum(-1).abs()
+        parts["angle_deg"] = float(torch.rad2deg(2 * torch.acos(dot.clamp(max=1.0))).mean())
+        parts["trans_mm"] = float(1000 * (trans - batch["trans"]).norm(dim=-1).mean())
+        for k, v in parts.items():
+            sums[k] = sums.get(k, 0.0) + v
+        count += 1
+    return {k: v / max(count, 1) for k, v in sums.items()}
+
+
+def learning_rate(config: dict, progress: float) -> float:
+    opt = config.get("optim", {})
+    steps = int(opt.get("decay_steps", 10))
+    return float(opt.get("lr", 5e-4)) * float(opt.get("decay", 0.8)) ** min(
+        steps - 1, int(progress * steps))
+
+
+def load_corpus(config: dict):
+    """(train items, validation items) of the config's motion folder, split by performer."""
+    from . import motion
+
+    from .dataset import MotionItem
+
+    folder = os.path.normpath(os.path.join(ROOT, config.get("motion_dir", "../shared/data/motion")))
+    train, val = [], []
+    for path in motion.find_motion_files(folder):
+        performer = motion.performer_of(path)
+        item = MotionItem(os.path.relpath(path, folder), performer, motion.load_motion(path))
+        (val if performer in motion.VALIDATION_PERFORMERS else train).append(item)
+    return train, val
+
+
+def prepare_data(config: dict, progress=print):
+    """Training and validation samplers (caches built on first use) and the layout."""
+    from rbm_addon.body import load_body
+    from rbm_addon.layout import preset
+
+    layout, body = preset(config.get("layout", "rbm-all")), load_body("open")
+    aug = Augment(**config.get("augment", {}))
+    window, seed = int(config.get("window", 120)), int(config.get("seed", 0))
+    train, val = load_corpus(config)
+    if not train or not val:
+        raise SystemExit(f"training: {len(train)} training and {len(val)} validation sequences; "
+                         "both splits must be non-empty")
+    progress(f"data: {len(train)} training, {len(val)} validation sequences "
+             f"({sum(i.motion.num_frames for i in train)} / {sum(i.motion.num_frames for i in val)} frames)")
+    folder = os.path.join(CACHE, "dataset")
+    train_dir = build_cache(train, body, layout, aug, seed, folder, window, progress)
+    val_aug = Augment(**dict(config.get("augment", {}), copies=1, mirror=False))
+    val_dir = build_cache(val, body, layout, val_aug, seed + 1, folder, window, progress)
+    return WindowSampler(train_dir, layout, aug, window), WindowSampler(val_dir, layout, val_aug, window)
+
+
+def _log(run_dir, text):
+    print(text, flush=True)
+    with open(os.path.join(run_dir, "log.txt"), "a", encoding="utf-8") as fh:
+        fh.write(text + "\n")
+
+
+def run(config: dict, resume=False, budget_minutes=None, threads=None, max_steps=None,
+        data=None) -> dict:
+    """Train per ``config``; returns the final state summary (also in ``history.json``).
+    ``data``: (train sampler, validation sampler) to skip :func:`prepare_data` (tests)."""
+    if threads:
+        torch.set_num_threads(int(threads))
+    seed = int(config.get("seed", 0))
+    torch.manual_seed(seed)
+    run_dir = config.get("run_dir") or os.path.join(CACHE, "runs", config["name"])
+    os.makedirs(run_dir, exist_ok=True)
+    budget = 60.0 * float(budget_minutes if budget_minutes is not None
+                          else config.get("budget_minutes", 30))
+    max_steps = int(max_steps if max_steps is not None else config.get("max_steps", 10 ** 9))
+    opt_cfg = config.get("optim", {})
+    batch_size = int(opt_cfg.get("batch_size", 32))
+
+    train_set, val_set = data if data is not None else prepare_data(config, lambda m: _log(run_dir, m))
+    model = build_model(feature_size(train_set.layout), config)
+    loss_fn = SmplLoss(**config.get("loss", {}))
+    optimizer = torch.optim.Adam(model.parameters(), lr=learning_rate(config, 0.0),
+                                 weight_decay=float(opt_cfg.get("weight_decay", 0.0)))
+    rng = np.random.default_rng(seed)
+    state = {"step": 0, "elapsed_s": 0.0, "best_val": float("inf"), "history": []}
+    last = os.path.join(run_dir, "last.pt")
+    if resume and os.path.exists(last):
+        ckpt = torch.load(last, weights_only=False)
+        model.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        rng.bit_generator.state = ckpt["rng"]
+        torch.set_rng_state(ckpt["torch_rng"])
+        state = ckpt["state"]
+        _log(run_dir, f"resumed at step {state['step']} ({state['elapsed_s'] / 60:.1f} min)")
+    else:
+        mean, std = feature_stats(train_set, np.random.default_rng(seed))
+        model.set_input_stats(mean, std)
+    with open(os.path.join(run_dir, "config.json"), "w") as fh:
+        json.dump(config, fh, indent=1)
+
+    val_rng = np.random.default_rng(seed + 7)
+    seqs, starts = val_set.fixed_windows(int(config.get("val_stride", 240)))
+    val_batches = [to_torch(val_set.windows(seqs[i:i + 64], starts[i:i + 64], val_rng, augment=False))
+                   for i in range(0, len(seqs), 64)]
+    params = sum(p.numel() for p in model.parameters())
+    _log(run_dir, f"run {config['name']}: {params} parameters, {count_flops(model) / 1e6:.1f} MFLOPs "
+         f"per 120 frames, {train_set.frames} training frames ({train_set.epoch_windows} windows "
+         f"per epoch), {len(seqs)} validation windows, budget {budget / 60:.1f} min, "
+         f"{torch.get_num_threads()} threads")
+
+    val_every = int(config.get("val_every", 200))
+    log_every = int(config.get("log_every", 20))
+
+    def checkpoint(val):
+        state["history"].append({"step": state["step"], "elapsed_s": round(state["elapsed_s"], 1),
+                                 "epochs": state["step"] * batch_size / train_set.epoch_windows, **val})
+        payload = {"model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                   "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                   "state": state, "config": config, "in_dim": model.in_dim}
+        if val["total"] < state["best_val"]:
+            state["best_val"] = val["total"]
+            torch.save(payload, os.path.join(run_dir, "best.pt"))
+        torch.save(payload, last + ".tmp")
+        os.replace(last + ".tmp", last)
+        with open(os.path.join(run_dir, "history.json"), "w") as fh:
+            json.dump(state["history"], fh, indent=1)
+        _log(run_dir, f"  val step {state['step']}: loss {val['total']:.4f} pose {val['pose']:.4f} "
+             f"angle {val['angle_deg']:.2f} deg trans {val['trans_mm']:.1f} mm beta {val['beta']:.3f}")
+
+    running, t_last = {}, time.time()
+    while state["elapsed_s"] < budget and state["step"] < max_steps:
+        progress = max(state["elapsed_s"] / budget, state["step"] / max_steps)
+        for group in optimizer.param_groups:
+            group["lr"] = learning_rate(config, progress)
+        parts = train_step(model, loss_fn, optimizer, to_torch(train_set.sample(batch_size, rng)))
+        state["step"] += 1
+        for k, v in parts.items():
+            running[k] = running.get(k, 0.0) + v
+        now = time.time()
+        state["elapsed_s"] += now - t_last
+        t_last = now
+        if state["step"] % log_every == 0:
+            avg = {k: v / log_every for k, v in running.items()}
+            running = {}
+            _log(run_dir, f"step {state['step']} epoch {state['step'] * batch_size / train_set.epoch_windows:.2f} "
+                 f"loss {avg['total']:.4f} (pose {avg['pose']:.4f} beta {avg['beta']:.3f} "
+                 f"trans {avg['trans']:.5f}) lr {optimizer.param_groups[0]['lr']:.2e} "
+                 f"{state['elapsed_s'] / 60:.1f}/{budget / 60:.0f} min")
+        if state["step"] % val_every == 0:
+            checkpoint(validate(model, loss_fn, val_batches))
+    checkpoint(validate(model, loss_fn, val_batches))
+    _log(run_dir, f"done: {state['step']} steps, {state['elapsed_s'] / 60:.1f} min, best val loss "
+         f"{state['best_val']:.4f}")
+    return state
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="python -m training.train", description=__doc__.split("\n")[0])
+    ap.add_argument("--config", required=True, help="training config JSON (training/configs/)")
+    ap.add_argument("--resume", action="store_true", help="continue from the run's last.pt")
+    ap.add_argument("--budget-minutes", type=float, help="total wall-clock budget (overrides the config)")
+    ap.add_argument("--threads", type=int, help="torch.set_num_threads")
+    ap.add_argument("--max-steps", type=int, help="stop after this many steps")
+    args = ap.parse_args(argv)
+    run(load_config(args.config), resume=args.resume, budget_minutes=args.budget_minutes,
+        threads=args.threads, max_steps=args.max_steps)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
