@@ -27,10 +27,10 @@ def mwa_normals(vertices, corners, owner, count):
     """
     v, a, b = (vertices[:, corners[:, k]] for k in range(3))
     ea, eb = a - v, b - v
-    face_n = _unit(np.cross(ea, eb))
-    cos = np.sum(_unit(ea) * _unit(eb), axis=-1)
-    angle = np.arccos(np.clip(cos, -1.0, 1.0))
-    weighted = face_n * angle[..., None]
+    cross = np.cross(ea, eb)
+    sin = np.linalg.norm(cross, axis=-1, keepdims=True)  # |ea||eb| sin α
+    angle = np.arctan2(sin, np.sum(ea * eb, axis=-1, keepdims=True))
+    weighted = cross * (angle / np.maximum(sin, 1e-30))  # α · unit face normal
     starts = np.searchsorted(owner, np.arange(count))
     return _unit(np.add.reduceat(weighted, starts, axis=1))
 
