@@ -6,9 +6,11 @@ rbm_addon/ (which never imports bpy).
 import bpy
 
 from .operators import add_body, import_tracks, update_body_shape
+from .operators import solve
 from .panels import menus, preferences, sidebar
 
 _MODULES = (preferences, import_tracks, add_body, update_body_shape, sidebar)
+_MODULES += (solve,)
 
 
 def _classes():

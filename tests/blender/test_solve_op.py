@@ -1,0 +1,71 @@
+"""rbm.calibrate / rbm.solve on an imported synthetic take: the keyed armature equals the core's
+forward kinematics of the solved motion; re-solving never replaces keys silently; a failing
+solve leaves the scene as it was."""
+import bpy
+import numpy as np
+import pytest
+
+from _pipeline import imported_scene, model_path
+from rbm_addon.axes import points_to_blender
+from rbm_addon.body import JOINT_NAMES, load_body
+from rbm_addon.calibration import Calibration
+from rbm_addon.solver import solve
+
+
+@pytest.fixture
+def scene(extension, empty_scene, tmp_path):
+    take, arm = imported_scene(tmp_path)
+    empty_scene.frame_set(empty_scene.frame_start)          # the take's T-pose
+    return take, arm, model_path(tmp_path)
+
+
+def bone_heads(arm, frames):
+    """World positions of the 24 pose-bone heads at scene ``frames`` [T,24,3], as evaluated."""
+    scene = bpy.context.scene
+    out = []
+    for f in frames:
+        scene.frame_set(int(f))
+        world = np.array(arm.matrix_world)
+        heads = np.array([tuple(arm.pose.bones[n].head) for n in JOINT_NAMES])
+        out.append(heads @ world[:3, :3].T + world[:3, 3])
+    return np.array(out)
+
+
+def test_solve_keys_equal_core_forward_kinematics(scene):
+    from bl_ext.rbm_dev.rbm_mocap.operators.solve import read_take
+    take, arm, model = scene
+    assert bpy.ops.rbm.calibrate() == {'FINISHED'}
+    assert "rbm_calibration" in take
+    assert bpy.ops.rbm.solve(model=model) == {'FINISHED'}
+    tracks = Calibration.from_json(take["rbm_calibration"]).apply(read_take(take, bpy.context.scene))
+    motion = solve(tracks, model)
+    truth = points_to_blender(load_body("open").forward(motion.betas, motion.poses, motion.trans).joints)
+    start = bpy.context.scene.frame_start
+    frames = np.arange(0, motion.num_frames, 7)
+    got = bone_heads(arm, start + frames)
+    err = np.linalg.norm(got - truth[frames], axis=-1)
+    assert err.max() < 1e-3, f"max bone-head error {err.max() * 1000:.3f} mm"
+    np.testing.assert_allclose(list(arm["rbm_betas"]), np.pad(motion.betas, (0, 10))[:10], atol=1e-6)
+
+
+def test_resolve_asks_and_failing_solve_changes_nothing(scene, tmp_path):
+    take, arm, model = scene
+    assert bpy.ops.rbm.solve(model=model) == {'FINISHED'}
+    action = arm.animation_data.action
+    with pytest.raises(RuntimeError, match="already has the action"):
+        bpy.ops.rbm.solve(model=model)
+    assert arm.animation_data.action == action
+    n_actions = len(bpy.data.actions)
+    with pytest.raises(RuntimeError, match="no such model file"):
+        bpy.ops.rbm.solve(model=str(tmp_path / "missing.onnx"), replace=True)
+    assert arm.animation_data.action == action and len(bpy.data.actions) == n_actions
+    assert bpy.ops.rbm.solve(model=model, replace=True) == {'FINISHED'}
+    assert arm.animation_data.action != action and len(bpy.data.actions) == n_actions
+
+
+def test_calibrating_on_a_non_t_pose_frame_reports_and_stores_nothing(scene):
+    take, arm, _ = scene
+    bpy.context.scene.frame_set(bpy.context.scene.frame_start + 30)
+    with pytest.raises(RuntimeError, match="T-pose|T pose"):
+        bpy.ops.rbm.calibrate()
+    assert "rbm_calibration" not in take
