@@ -172,6 +172,15 @@ def _calibrate(tracks, layout, frame, say):
     return cal
 
 
+def _check_covers(calibration, layout, where):
+    from .errors import RbmCalibrationError
+
+    missing = [n for n in layout.names if n not in calibration.names]
+    if missing:
+        raise RbmCalibrationError(f"{where}: the calibration has no offsets for the RBMs {missing} of layout "
+                                  f"{layout.name!r}; calibrate again with this layout")
+
+
 def _output_path(path, suffix, parser_error):
     if not path.lower().endswith(suffix):
         parser_error(f"the output must be a {suffix} file, got {path!r}")
@@ -208,13 +217,8 @@ def _solve(args, parser_error):
         raise RbmInputError(f"--layout {args.layout}: its RBMs {layout.names} are not those the model was "
                             f"trained on ({model_layout.name}: {model_layout.names}); give --layout "
                             f"{model_layout.name} or a model trained for this layout")
-    tracks = _read(args.input, layout, say)
     calibration = None
-    if args.calibration_frame is not None:
-        calibration = _calibrate(tracks, layout, args.calibration_frame, say)
-    elif args.calibration_take is not None:
-        calibration = _calibrate(_read(args.calibration_take, layout, say), layout, 0, say)
-    elif args.calibration is not None:
+    if args.calibration is not None:
         from .calibration import Calibration
 
         try:
@@ -222,9 +226,15 @@ def _solve(args, parser_error):
         except RbmError as exc:
             raise type(exc)(f"{args.calibration}: {exc}") from None
         say(f"calibration read from {args.calibration}")
-    else:
+    elif args.calibration_take is not None:
+        calibration = _calibrate(_read(args.calibration_take, layout, say), layout, 0, say)
+    tracks = _read(args.input, layout, say)
+    if args.calibration_frame is not None:
+        calibration = _calibrate(tracks, layout, args.calibration_frame, say)
+    elif calibration is None:
         say("no calibration given: solving the tracks as they are (give --calibration-frame N for real plates)")
     if calibration is not None:
+        _check_covers(calibration, layout, args.calibration or args.calibration_take or args.input)
         tracks = calibration.apply(tracks)
     say(f"solving {tracks.num_frames} frames ({tracks.num_frames / tracks.fps:.1f} s) with "
         f"{os.path.basename(args.model or 'rbm_all.onnx')} ({card['layout']}, {card['fps']} fps)")

@@ -34,11 +34,17 @@ def _atomic_write(path, write, suffix):
             os.remove(tmp)
 
 
-def write_motion_npz(path, motion: SmplMotion, layout=None, calibration=None) -> None:
+def write_motion_npz(path, motion: SmplMotion, layout=None, calibration=None, extra=None) -> None:
     """Write ``motion`` as an AMASS-style npz, with the layout and calibration (records with
-    ``to_json()``, or None) stored as JSON text under ``layout`` and ``calibration``."""
+    ``to_json()``, or None) stored as JSON text under ``layout`` and ``calibration``; ``extra``:
+    more named arrays to store beside them (numbers or text, never objects)."""
     t = motion.num_frames
+    extra = {str(k): np.asarray(v) for k, v in (extra or {}).items()}
+    objects = [k for k, v in extra.items() if v.dtype == object]
+    if objects:
+        raise RbmInputError(f"{path}: extra arrays {objects} hold Python objects; store numbers or text")
     arrays = {
+        **extra,
         "poses": motion.poses.reshape(t, 72).astype(np.float64),
         "trans": motion.trans.astype(np.float64),
         "betas": motion.betas.astype(np.float64),

@@ -1,6 +1,5 @@
 """T-pose calibration: recovery of known mounting offsets on synthetic plates, the calibrated tracks
 against offset-free ones, β estimation, JSON round trip and the errors (missing RBM, not a T-pose)."""
-import dataclasses
 import math
 import os
 
@@ -10,10 +9,11 @@ import pytest
 from rbm_addon.body import load_body
 from rbm_addon.calibration import Calibration, calibrate, fit_heading, tpose_deviations
 from rbm_addon.errors import RbmCalibrationError
-from rbm_addon.layout import RbmLayout, preset
-from rbm_addon.rotations import axis_angle_to_matrix, geodesic_angle, quat_to_matrix
+from rbm_addon.layout import preset
+from rbm_addon.rotations import geodesic_angle, quat_to_matrix
 from rbm_addon.synthesis import synthesize
 from rbm_addon.tracks import RigidBodyTracks
+from tools.make_sample_take import physical_layout, random_offsets
 
 BODY = load_body("open")
 LAYOUT = preset("rbm-all")
@@ -27,26 +27,6 @@ def _placement(heading, trans, frames=1):
     pose = np.zeros((frames, 24, 3))
     pose[:, 0, 1] = heading
     return pose, np.tile(np.asarray(trans, dtype=float), (frames, 1))
-
-
-def random_offsets(rng, max_deg=15.0, max_m=0.02, n=N):
-    """Mounting offsets D_i = (R, d) in each virtual RBM's frame: random axes, angles up to max_deg,
-    displacements up to max_m."""
-    axes = rng.normal(size=(n, 3))
-    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
-    rot = axis_angle_to_matrix(axes * np.radians(rng.uniform(0, max_deg, (n, 1))))
-    d = rng.normal(size=(n, 3))
-    d *= rng.uniform(0, max_m, (n, 1)) / np.linalg.norm(d, axis=1, keepdims=True)
-    return rot, d
-
-
-def physical_layout(layout, rot, d):
-    """The layout with each site's T_v^o replaced by T_v^o_virtual · (rot, d): the physical plates."""
-    sites = []
-    for s, r, t in zip(layout.sites, rot, d):
-        sites.append(dataclasses.replace(s, offset_rotation=s.offset_rotation @ r,
-                                         offset_translation=s.offset_translation + s.offset_rotation @ t))
-    return RbmLayout(sites, name=layout.name)
 
 
 def remove_gauge(layout, betas, d):
@@ -85,7 +65,7 @@ def test_fit_heading_recovers_a_yaw_and_translation():
 def test_recovers_known_offsets_exactly_up_to_the_placement_gauge():
     rng = np.random.default_rng(2)
     betas = rng.normal(size=10).clip(-2, 2)
-    rot, d = random_offsets(rng)
+    rot, d = random_offsets(rng, N)
     d = remove_gauge(LAYOUT, betas, d)
     phys = physical_layout(LAYOUT, rot, d)
     pose, trans = _placement(-2.3, (0.7, 0.01, 1.2))
@@ -105,7 +85,7 @@ def test_calibrated_tracks_equal_offset_free_tracks():
     """The model-free statement: after calibration the offset take IS the virtual take."""
     rng = np.random.default_rng(3)
     betas = rng.normal(size=10).clip(-2, 2)
-    rot, d = random_offsets(rng)
+    rot, d = random_offsets(rng, N)
     d = remove_gauge(LAYOUT, betas, d)
     pose, trans = motion(40, rng)
     clean = synthesize(BODY, LAYOUT, betas, pose, trans)
@@ -121,7 +101,7 @@ def test_calibrated_tracks_equal_offset_free_tracks():
 def test_random_offsets_without_gauge_fix_leave_only_a_small_common_error():
     rng = np.random.default_rng(4)
     betas = rng.normal(size=10).clip(-2, 2)
-    rot, d = random_offsets(rng)
+    rot, d = random_offsets(rng, N)
     pose, trans = motion(40, rng)
     clean = synthesize(BODY, LAYOUT, betas, pose, trans)
     plates = synthesize(BODY, physical_layout(LAYOUT, rot, d), betas, pose, trans)
@@ -166,7 +146,7 @@ def test_frame_range_averages_the_valid_samples():
 
 def test_json_round_trip_and_apply_by_name():
     rng = np.random.default_rng(7)
-    rot, d = random_offsets(rng)
+    rot, d = random_offsets(rng, N)
     pose, trans = motion(10, rng)
     plates = synthesize(BODY, physical_layout(LAYOUT, rot, d), np.zeros(10), pose, trans)
     cal = calibrate(plates, LAYOUT, BODY, 0)
@@ -285,7 +265,7 @@ def test_solving_the_calibrated_offset_take_is_as_good_as_the_clean_take():
     frames = min(truth.num_frames, 600)
     pose, trans = truth.poses[:frames], truth.trans[:frames]
     rng = np.random.default_rng(9)
-    rot, d = random_offsets(rng)
+    rot, d = random_offsets(rng, N)
     clean = synthesize(BODY, LAYOUT, truth.betas, pose, trans, fps=truth.fps)
     plates = synthesize(BODY, physical_layout(LAYOUT, rot, d), truth.betas, pose, trans, fps=truth.fps)
     joints = BODY.forward(truth.betas, pose, trans, vertex_ids=[0]).joints
