@@ -95,11 +95,14 @@ class RbmSite:
         if np.linalg.norm(self.ref_point - self.point) < 1e-4:
             raise RbmLayoutError(f"{where}: field 'ref_point' coincides with 'point'; place it "
                                  "a few centimetres away, in the direction of the frame's y axis")
-        markers = np.asarray(self.markers, dtype=np.float64) if _numeric(self.markers) else None
-        if markers is None or markers.ndim != 2 or markers.shape[1] != 3 or not 3 <= len(markers) <= 5 \
+        try:
+            markers = np.asarray(self.markers, dtype=np.float64)
+        except (TypeError, ValueError):
+            markers = np.zeros(0)
+        if markers.ndim != 2 or markers.shape[1] != 3 or not 3 <= len(markers) <= 5 \
                 or not np.all(np.isfinite(markers)):
             raise RbmLayoutError(f"{where}: field 'markers' must be 3 to 5 finite [x, y, z] "
-                                 f"positions, got shape {np.shape(self.markers)}")
+                                 f"positions in the RBM frame, got shape {markers.shape}")
         self.markers = markers
         rot = _vector(self.offset_rotation, (3, 3), f"{where}: field 'offset_rotation'")
         if not np.allclose(rot.T @ rot, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
@@ -122,25 +125,17 @@ class RbmSite:
                 "markers": self.markers.tolist()}
 
 
-def _numeric(value) -> bool:
-    try:
-        np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        return False
-    return True
-
-
 @dataclass
 class SiteBinding:
     """A layout's sites on one body topology (from :meth:`RbmLayout.bind`).
 
     ``vertex_ids`` [N] the anchor vertex v of each site; ``facet_ids`` [N] the chosen incident
     face whose centroid gives the reference direction and ``facet_corners`` [N,3] its vertex
-    ids; ``snap_distances`` [N] metres from each site point to its vertex; ``incident_corners`` [P,3] the vertex ids
-    of every face incident to a site vertex, rotated so the site vertex comes first (orientation
-    kept); ``incident_site`` [P] the site each of those rows belongs to (non-decreasing);
-    ``ring_ids`` the sorted union of site vertices and their one-ring: the only vertices
-    synthesis needs to pose.
+    ids; ``snap_distances`` [N] metres from each site point to its vertex; ``incident_corners``
+    [P,3] the vertex ids of every face incident to a site vertex, rotated so the site vertex
+    comes first (orientation kept); ``incident_site`` [P] the site each of those rows belongs
+    to (non-decreasing); ``ring_ids`` the sorted union of site vertices and their one-ring: the
+    only vertices synthesis needs to pose.
     """
 
     names: list
