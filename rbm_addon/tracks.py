@@ -94,3 +94,171 @@ class SmplMotion:
     @property
     def num_frames(self) -> int:
         return self.poses.shape[0]
+
+
+@dataclass
+class MarkerTracks:
+    """Labelled 3-D marker trajectories in the core frame (Y up, metres), before any cluster solve.
+
+    ``labels`` [M], ``positions`` [T,M,3], ``valid`` [T,M] bool (invalid samples hold 0),
+    ``metadata`` as for :class:`RigidBodyTracks`. Readers return it for marker-only files; the
+    cluster solver (``readers.clusters``) turns it into 6-DoF tracks; the C3D writer writes it.
+    """
+
+    labels: list
+    fps: float
+    positions: np.ndarray
+    valid: np.ndarray
+    metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.labels = [str(n) for n in self.labels]
+        self.positions = np.asarray(self.positions, dtype=np.float64)
+        self.valid = np.asarray(self.valid, dtype=bool)
+        where = self.metadata.get("source", "markers")
+        t, m = self.valid.shape if self.valid.ndim == 2 else (-1, -1)
+        if m != len(self.labels) or self.positions.shape != (t, m, 3):
+            raise RbmInputError(
+                f"{where}: inconsistent marker shapes: {len(self.labels)} labels, positions "
+                f"{self.positions.shape}, valid {self.valid.shape}; expected [T,M,3] and [T,M]")
+        if not (np.isfinite(self.fps) and self.fps > 0):
+            raise RbmInputError(f"{where}: frame rate must be a positive number, got {self.fps!r}")
+        self.fps = float(self.fps)
+        bad = ~np.isfinite(self.positions).all(axis=-1)
+        if bad.any():
+            self.valid &= ~bad
+            self.positions = np.where(bad[..., None], 0.0, self.positions)
+
+    @property
+    def num_frames(self) -> int:
+        return self.positions.shape[0]
+
+
+_AXES = {"X": np.array([1.0, 0, 0]), "Y": np.array([0, 1.0, 0]), "Z": np.array([0, 0, 1.0])}
+
+
+def _axis_vector(axis: str, where: str) -> np.ndarray:
+    a = str(axis).strip().upper()
+    sign = -1.0 if a.startswith("-") else 1.0
+    a = a.lstrip("+-")
+    if a not in _AXES:
+        raise RbmInputError(f"{where}: axis must be one of X, Y, Z, -X, -Y, -Z, got {axis!r}")
+    return sign * _AXES[a]
+
+
+def up_axis_matrix(up: str = "Z", right: str | None = None, where: str = "tracks") -> np.ndarray:
+    """Rotation taking the file frame (``up`` vertical, ``right`` horizontal) to the core frame.
+
+    Rows are the file's vectors that become core X (``right``), Y (``up``) and Z (right × up).
+    The default ``right`` is X, or Y when ``up`` is ±X. ``up="Z"`` maps (x, y, z) -> (x, z, -y).
+    """
+    u = _axis_vector(up, where)
+    r = _axis_vector(right if right is not None else ("Y" if abs(u[0]) else "X"), where)
+    if abs(np.dot(u, r)) > 0.5:
+        raise RbmInputError(f"{where}: up axis {up!r} and right axis {right!r} must differ")
+    return np.stack([r, u, np.cross(r, u)])
+
+
+def convert_up_axis(tracks, up: str = "Z", right: str | None = None):
+    """Express ``tracks`` (RigidBodyTracks or MarkerTracks) given in a file frame with ``up``
+    vertical in the core frame (Y up): p' = C p and R' = C R (the bodies' local frames are kept)."""
+    from .rotations import matrix_to_quat, quat_multiply
+
+    where = tracks.metadata.get("source", "tracks")
+    c = up_axis_matrix(up, right, where)
+    meta = dict(tracks.metadata, up_axis="Y", source_up_axis=str(up).upper())
+    pos = np.where(tracks.valid[..., None], tracks.positions @ c.T, 0.0)
+    if isinstance(tracks, MarkerTracks):
+        return MarkerTracks(tracks.labels, tracks.fps, pos, tracks.valid, meta)
+    q = quat_multiply(matrix_to_quat(c), tracks.quaternions)
+    return RigidBodyTracks(tracks.names, tracks.fps, pos, q, tracks.valid, tracks.residuals, meta)
+
+
+def _blend(tracks: RigidBodyTracks, i0, i1, t):
+    """Positions / quaternions / residuals blended between frames i0 and i1 (per sample), weight t."""
+    from .rotations import slerp
+
+    cols = np.arange(tracks.positions.shape[1])[None, :]
+    p0, p1 = tracks.positions[i0, cols], tracks.positions[i1, cols]
+    pos = p0 + (p1 - p0) * t[..., None]
+    quat = slerp(tracks.quaternions[i0, cols], tracks.quaternions[i1, cols], t)
+    res = None
+    if tracks.residuals is not None:
+        r0, r1 = tracks.residuals[i0, cols], tracks.residuals[i1, cols]
+        res = r0 + (r1 - r0) * t
+    return pos, quat, res
+
+
+def resample(tracks: RigidBodyTracks, fps: float) -> RigidBodyTracks:
+    """Resample to ``fps`` over the same time span: positions linearly, rotations by slerp.
+
+    A new sample is valid when both source frames around it are valid (or it falls exactly on
+    a valid frame). Invalid samples hold position 0 and the identity rotation.
+    """
+    where = tracks.metadata.get("source", "tracks")
+    if not (np.isfinite(fps) and fps > 0):
+        raise RbmInputError(f"{where}: target frame rate must be positive, got {fps!r}")
+    n_src = tracks.num_frames
+    if n_src == 0:
+        raise RbmInputError(f"{where}: cannot resample a take with no frames")
+    duration = (n_src - 1) / tracks.fps
+    n_new = int(np.floor(duration * fps + 1e-9)) + 1
+    x = np.arange(n_new) * (tracks.fps / fps)
+    i0 = np.clip(np.floor(x + 1e-9).astype(int), 0, n_src - 1)
+    i1 = np.minimum(i0 + 1, n_src - 1)
+    t = np.clip(x - i0, 0.0, 1.0)
+    t = np.where(t < 1e-9, 0.0, t)
+    n = len(tracks.names)
+    i0n, i1n = np.repeat(i0[:, None], n, 1), np.repeat(i1[:, None], n, 1)
+    tn = np.repeat(t[:, None], n, 1)
+    pos, quat, res = _blend(tracks, i0n, i1n, tn)
+    cols = np.arange(n)[None, :]
+    valid = tracks.valid[i0n, cols] & ((tn == 0) | tracks.valid[i1n, cols])
+    pos, quat = _placeholders(pos, quat, valid)
+    meta = dict(tracks.metadata, fps_source=tracks.fps)
+    return RigidBodyTracks(tracks.names, fps, pos, quat, valid, res, meta)
+
+
+def _placeholders(pos, quat, valid):
+    pos = np.where(valid[..., None], pos, 0.0)
+    quat = np.where(valid[..., None], quat, np.array([1.0, 0, 0, 0]))
+    return pos, quat
+
+
+def fill_gaps(tracks: RigidBodyTracks, max_gap_s: float = 0.1) -> RigidBodyTracks:
+    """Fill runs of invalid frames no longer than ``max_gap_s`` seconds that have valid frames on
+    both sides: positions linearly, rotations by slerp. Longer gaps and gaps at either end stay
+    invalid. ``metadata["filled_samples"]`` counts the samples filled."""
+    t_len, n = tracks.valid.shape
+    max_gap = int(np.floor(max_gap_s * tracks.fps + 1e-9))
+    frames = np.arange(t_len)[:, None]
+    prev = np.maximum.accumulate(np.where(tracks.valid, frames, -1), axis=0)
+    nxt = np.minimum.accumulate(np.where(tracks.valid, frames, t_len)[::-1], axis=0)[::-1]
+    fill = (~tracks.valid) & (prev >= 0) & (nxt < t_len) & (nxt - prev - 1 <= max_gap)
+    if not fill.any():
+        return RigidBodyTracks(tracks.names, tracks.fps, tracks.positions, tracks.quaternions,
+                               tracks.valid, tracks.residuals, dict(tracks.metadata, filled_samples=0))
+    i0 = np.where(fill, prev, frames)
+    i1 = np.where(fill, nxt, frames)
+    t = np.where(fill, (frames - i0) / np.maximum(i1 - i0, 1), 0.0)
+    pos, quat, res = _blend(tracks, i0, i1, t)
+    valid = tracks.valid | fill
+    pos, quat = _placeholders(pos, quat, valid)
+    meta = dict(tracks.metadata, filled_samples=int(fill.sum()))
+    return RigidBodyTracks(tracks.names, tracks.fps, pos, quat, valid, res, meta)
+
+
+def trim(tracks: RigidBodyTracks, start: int = 0, stop: int | None = None) -> RigidBodyTracks:
+    """Frames ``start`` (inclusive) to ``stop`` (exclusive, None = end), Python slice semantics
+    without negative steps; ``metadata["frame_range"]`` is shifted to match."""
+    sl = slice(start, stop)
+    lo, hi, _ = sl.indices(tracks.num_frames)
+    if hi <= lo:
+        raise RbmInputError(f"{tracks.metadata.get('source', 'tracks')}: trimming to frames "
+                            f"[{start}, {stop}) leaves no frames of {tracks.num_frames}")
+    meta = dict(tracks.metadata)
+    first = meta.get("frame_range", (0, tracks.num_frames - 1))[0]
+    meta["frame_range"] = (int(first) + lo, int(first) + hi - 1)
+    res = None if tracks.residuals is None else tracks.residuals[lo:hi]
+    return RigidBodyTracks(tracks.names, tracks.fps, tracks.positions[lo:hi],
+                           tracks.quaternions[lo:hi], tracks.valid[lo:hi], res, meta)
