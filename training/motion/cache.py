@@ -1,0 +1,42 @@
+"""Cache of retargeted motion as AMASS-style npz, keyed by source path + mtime + code version."""
+from __future__ import annotations
+
+import hashlib
+import os
+
+import numpy as np
+
+from rbm_addon.tracks import SmplMotion
+
+from .files import plain_name
+
+# Bump when readers or retargeting change what a source converts to.
+CODE_VERSION = "motion-1"
+DEFAULT_CACHE_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
+    os.path.abspath(__file__)))), ".cache", "motion")
+
+
+def cache_path(source, cache_dir=None) -> str:
+    """Where the converted ``source`` lives: ``<dir>/<name>-<sha1(path, mtime, size, version)>.npz``."""
+    st = os.stat(source)
+    key = f"{os.path.abspath(source)}|{st.st_mtime_ns}|{st.st_size}|{CODE_VERSION}"
+    digest = hashlib.sha1(key.encode()).hexdigest()[:16]
+    stem = plain_name(source).rsplit(".", 1)[0]
+    return os.path.join(cache_dir or DEFAULT_CACHE_DIR, f"{stem}-{digest}.npz")
+
+
+def _meta_key(key: str) -> str:
+    if key == "source":
+        return "source_path"
+    return key if key.startswith("source_") or key in ("dialect", "performer") else f"source_{key}"
+
+
+def save_motion(path, motion: SmplMotion) -> None:
+    """Write AMASS-style npz: poses [T,72], trans, betas, mocap_framerate, gender, up_axis 'Y', metadata."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    meta = {_meta_key(k): str(v) for k, v in motion.metadata.items()}
+    tmp = path + ".tmp.npz"
+    np.savez(tmp, poses=motion.poses.reshape(-1, 72), trans=motion.trans, betas=motion.betas,
+             mocap_framerate=np.float64(motion.fps), gender=motion.gender, up_axis="Y",
+             code_version=CODE_VERSION, **meta)
+    os.replace(tmp, path)
