@@ -150,13 +150,23 @@ def _check_file(path):
 
 
 def _read(path, layout, say):
+    """The take's RBM tracks: plate markers labelled as the layout's constellations are solved with
+    the layout's plate geometry; otherwise the file's own rigid bodies (or label-prefix clusters).
+    Gaps up to 0.1 s are filled; longer ones stay invalid (the network sees them masked)."""
+    from .errors import RbmLayoutError
     from .readers import read_tracks
+    from .tracks import fill_gaps
 
     _check_file(path)
-    tracks = read_tracks(path, layout=layout)
+    try:
+        tracks = read_tracks(path, clusters="layout", layout=layout)
+    except RbmLayoutError:
+        tracks = read_tracks(path, layout=layout)
+    tracks = fill_gaps(tracks)
     valid = tracks.valid.mean() * 100 if tracks.valid.size else 0.0
     say(f"read {path}: {tracks.num_frames} frames at {tracks.fps:g} fps, {len(tracks.names)} rigid bodies "
-        f"({valid:.1f}% of samples valid)")
+        f"({valid:.1f}% of samples valid after filling {tracks.metadata.get('filled_samples', 0)} "
+        "samples in gaps up to 0.1 s)")
     return tracks
 
 
@@ -184,6 +194,9 @@ def _check_covers(calibration, layout, where):
 def _output_path(path, suffix, parser_error):
     if not path.lower().endswith(suffix):
         parser_error(f"the output must be a {suffix} file, got {path!r}")
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise RbmInputError(f"{path}: the folder {folder} does not exist; create it or choose another output path")
     return path
 
 
