@@ -83,7 +83,8 @@ class AsfSkeleton:
                 elif key == "name":
                     bone["name"] = tok[1]
                 elif key == "direction":
-                    bone["direction"] = np.array([float(t) for t in tok[1:4]])
+                    d = np.array([float(t) for t in tok[1:4]])
+                    bone["direction"] = d / max(np.linalg.norm(d), 1e-12)  # stored to ~6 digits
                 elif key == "length":
                     bone["length"] = float(tok[1])
                 elif key == "axis":
