@@ -52,7 +52,7 @@ def train_step(model, loss_fn, optimizer, batch: dict) -> dict:
     parts["total"].backward()
     torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
     optimizer.step()
-    return {k: float(v) for k, v in parts.items()}
+    return {k: v.item() for k, v in parts.items()}
 
 
 @torch.no_grad()
@@ -170,6 +170,8 @@ def run(config: dict, resume=False, budget_minutes=None, threads=None, max_steps
          f"per epoch), {len(seqs)} validation windows, budget {budget / 60:.1f} min, "
          f"{torch.get_num_threads()} threads")
 
+    data_summary = {name: {k: v for k, v in s.meta.items() if k != "names"}
+                    for name, s in (("train", train_set), ("validation", val_set))}
     val_every = int(config.get("val_every", 200))
     log_every = int(config.get("log_every", 20))
 
@@ -178,7 +180,7 @@ def run(config: dict, resume=False, budget_minutes=None, threads=None, max_steps
                                  "epochs": state["step"] * batch_size / train_set.epoch_windows, **val})
         payload = {"model": model.state_dict(), "optimizer": optimizer.state_dict(),
                    "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                   "state": state, "config": config, "in_dim": model.in_dim}
+                   "state": state, "config": config, "in_dim": model.in_dim, "data": data_summary}
         if val["total"] < state["best_val"]:
             state["best_val"] = val["total"]
             torch.save(payload, os.path.join(run_dir, "best.pt"))
