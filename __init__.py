@@ -7,10 +7,12 @@ import bpy
 
 from .operators import add_body, import_tracks, update_body_shape
 from .operators import solve
+from .operators import retarget
 from .panels import menus, preferences, sidebar
 
 _MODULES = (preferences, import_tracks, add_body, update_body_shape, sidebar)
 _MODULES += (solve,)
+_MODULES += (retarget,)
 
 
 def _classes():

@@ -16,9 +16,10 @@ from ..rbm_addon.calibration import Calibration, calibrate
 from ..rbm_addon.errors import RbmError, RbmInputError
 from ..rbm_addon.frames import sample_frames
 from ..rbm_addon.layout import RbmLayout, preset
-from ..rbm_addon.rig import pose_bone_quaternions, root_bone_locations
-from ..rbm_addon.rotations import axis_angle_to_quat
-from ..rbm_addon.tracks import RigidBodyTracks
+from ..rbm_addon.rig import (pose_bone_quaternions, root_bone_locations, smpl_local_quaternions,
+                             trans_from_root_locations)
+from ..rbm_addon.rotations import axis_angle_to_quat, quat_to_axis_angle
+from ..rbm_addon.tracks import RigidBodyTracks, SmplMotion
 from . import _body, _keys, _scene
 
 CALIBRATION_KEY = "rbm_calibration"
@@ -167,7 +168,35 @@ def key_motion(context, arm_obj, motion, frame_start):
     frames = sample_frames(motion.num_frames, motion.fps, scene_fps(context.scene), frame_start)
     action = _keys.key_pose_bones(arm_obj, frames, JOINT_NAMES, quats, locs)
     action["rbm_solved"] = True
+    action["rbm_fps"] = float(motion.fps)
     return action
+
+
+def read_motion(arm_obj):
+    """The SmplMotion keyed on an RBM armature (by :func:`key_motion`) and its scene frames [T]."""
+    action = arm_obj.animation_data.action if arm_obj.animation_data else None
+    if action is None or "rbm_fps" not in action:
+        raise RbmInputError(f"{arm_obj.name}: no solved motion on this armature; run Solve first")
+    curves = _fcurves(arm_obj)
+    quats, frames = [], None
+    for name in JOINT_NAMES:
+        path = f'pose.bones["{bpy.utils.escape_identifier(name)}"].rotation_quaternion'
+        if any((path, i) not in curves for i in range(4)):
+            raise RbmInputError(f"{arm_obj.name}: bone {name!r} lost its rotation keys; solve again")
+        keys = [_keys_of(curves[(path, i)]) for i in range(4)]
+        frames = keys[0][:, 0] if frames is None else frames
+        if any(len(k) != len(frames) for k in keys):
+            raise RbmInputError(f"{arm_obj.name}: bone {name!r} has keys on other frames than the "
+                                "rest of the solve; solve again")
+        quats.append(np.stack([k[:, 1] for k in keys], axis=1))
+    root = f'pose.bones["{bpy.utils.escape_identifier(JOINT_NAMES[0])}"].location'
+    locs = np.stack([_keys_of(curves[(root, i)])[:, 1] for i in range(3)], axis=1)
+    rest = _scene.bone_rest_quaternions(arm_obj, JOINT_NAMES)
+    local = smpl_local_quaternions(np.stack(quats, axis=1), rest[None])
+    motion = SmplMotion(betas=np.asarray(arm_obj["rbm_betas"], dtype=np.float64),
+                        poses=quat_to_axis_angle(local), trans=trans_from_root_locations(locs, rest[0]),
+                        fps=float(action["rbm_fps"]), metadata={"armature": arm_obj.name})
+    return motion, frames
 
 
 class _Progress:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .axes import points_to_blender, quats_from_blender
+from .axes import points_from_blender, points_to_blender, quats_from_blender
 from .errors import RbmModelError
 from .rotations import quat_conjugate, quat_multiply, quat_rotate
 
@@ -60,3 +60,15 @@ def root_bone_locations(trans, root_rest_quat) -> np.ndarray:
     """SMPL translation [T,3] (core) -> the root pose bone's ``location`` [T,3] (bone frame)."""
     return quat_rotate(quat_conjugate(np.asarray(root_rest_quat, dtype=np.float64)),
                        points_to_blender(trans))
+
+
+def smpl_local_quaternions(pose_quats, rest_quats) -> np.ndarray:
+    """Inverse of :func:`pose_bone_quaternions`: pose-bone values [T,J,4] -> SMPL local
+    rotations (core frame), D_b ⊗ P_b ⊗ D_b⁻¹."""
+    d = quats_from_blender(np.asarray(rest_quats, dtype=np.float64))
+    return quat_multiply(d, quat_multiply(pose_quats, quat_conjugate(d)))
+
+
+def trans_from_root_locations(locations, root_rest_quat) -> np.ndarray:
+    """Inverse of :func:`root_bone_locations`: root pose-bone ``location`` [T,3] -> SMPL trans."""
+    return points_from_blender(quat_rotate(np.asarray(root_rest_quat, dtype=np.float64), locations))

@@ -48,13 +48,13 @@ def frame_with_y(direction, roll):
     return R.axis_angle_to_matrix(y * roll) @ base
 
 
-def target_joints(proportions, units, a_pose_deg):
-    """SMPL-like joint positions with each bone's length scaled, arms lowered into an A-pose,
+def target_joints(proportions, units, a_pose_deg, rest=REST):
+    """Joint positions of ``rest`` with each bone's length scaled, arms lowered into an A-pose,
     converted to Z-up armature space in ``units`` per metre."""
-    pos = REST.copy()
+    pos = rest.copy()
     for j in range(1, 24):
         p = SMPL_PARENTS[j]
-        pos[j] = pos[p] + proportions.get(JOINT_NAMES[j], 1.0) * (REST[j] - REST[p])
+        pos[j] = pos[p] + proportions.get(JOINT_NAMES[j], 1.0) * (rest[j] - rest[p])
     for side, sign in (("left", -1), ("right", 1)):
         pivot = pos[J[f"{side}_shoulder"]]
         rot = R.axis_angle_to_matrix([0, 0, sign * np.radians(a_pose_deg)])
@@ -77,7 +77,16 @@ def build_skeleton(spec, rolls=True):
 
 
 def rigify_like(pos):
-    """Rigify's generated deform bones, with its extra (unmapped) root, pelvis, twist and neck bones."""
+    return build_skeleton(rigify_spec(pos))
+
+
+def mixamo_like(pos):
+    return build_skeleton(mixamo_spec(pos))
+
+
+def rigify_spec(pos):
+    """Rigify's generated deform bones, with its extra (unmapped) root, pelvis, twist and neck bones:
+    (name, parent, head, tail) rows."""
     p = {n: pos[J[n]] for n in JOINT_NAMES}
     mid = lambda a, b: (p[a] + p[b]) / 2  # noqa: E731
     spec = [("root", None, np.zeros(3), np.array([0, 30.0, 0])),
@@ -102,10 +111,10 @@ def rigify_like(pos):
                  (f"DEF-forearm.{s}", f"DEF-upper_arm.{s}.001", j("elbow"), (j("elbow") + j("wrist")) / 2),
                  (f"DEF-forearm.{s}.001", f"DEF-forearm.{s}", (j("elbow") + j("wrist")) / 2, j("wrist")),
                  (f"DEF-hand.{s}", f"DEF-forearm.{s}.001", j("wrist"), j("hand"))]
-    return build_skeleton(spec)
+    return spec
 
 
-def mixamo_like(pos):
+def mixamo_spec(pos):
     p = {n: pos[J[n]] for n in JOINT_NAMES}
     m = "mixamorig:"
     spec = [(m + "Hips", None, p["pelvis"], p["spine1"]),
@@ -125,7 +134,7 @@ def mixamo_like(pos):
                  (f"{m}{s}Arm", f"{m}{s}Shoulder", j("shoulder"), j("elbow")),
                  (f"{m}{s}ForeArm", f"{m}{s}Arm", j("elbow"), j("wrist")),
                  (f"{m}{s}Hand", f"{m}{s}ForeArm", j("wrist"), j("hand"))]
-    return build_skeleton(spec)
+    return spec
 
 
 def blender_fk(skel, quats, locs):
