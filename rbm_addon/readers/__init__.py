@@ -13,6 +13,8 @@ import struct
 import zipfile
 import zlib
 
+import numpy as np
+
 from ..errors import RbmError, RbmInputError
 from ..tracks import MarkerTracks, RigidBodyTracks
 from . import c3d, clusters as _clusters, generic_csv, motive_csv, qualisys_tsv, vicon_csv
@@ -87,10 +89,11 @@ def read_markers(path: str, **options) -> MarkerTracks:
     data = _unwrap(_load_bytes(path), path)
     fmt = options.get("format") or sniff(data)
     try:
-        if fmt == "c3d":
-            return c3d.read_c3d(path, data, up_axis=options.get("up_axis"))[2]
-        if fmt == "motive":
-            return motive_csv.read_motive(data, path, up_axis=options.get("up_axis"))[1]
+        with np.errstate(all="ignore"):
+            if fmt == "c3d":
+                return c3d.read_c3d(path, data, up_axis=options.get("up_axis"))[2]
+            if fmt == "motive":
+                return motive_csv.read_motive(data, path, up_axis=options.get("up_axis"))[1]
     except _PARSE_ERRORS as e:
         raise RbmInputError(f"{path}: cannot be read as {fmt} ({type(e).__name__}: {e})") from None
     raise RbmInputError(f"{path}: markers can be read from C3D and Motive CSV files, this is "
@@ -119,7 +122,8 @@ def read_tracks(path, *, clusters=None, **options) -> RigidBodyTracks:
     if not data:
         raise RbmInputError(f"{path}: the file is empty")
     try:
-        return _read(fmt, data, path, clusters, options)
+        with np.errstate(all="ignore"):          # damaged numbers become invalid samples, silently
+            return _read(fmt, data, path, clusters, options)
     except RbmError:
         raise
     except _PARSE_ERRORS as e:
