@@ -15,7 +15,7 @@ import numpy as np
 
 from rbm_addon.body import JOINT_NAMES, SMPL_PARENTS
 from rbm_addon.rotations import (axis_angle_to_matrix, axis_angle_to_quat, matrix_to_axis_angle,
-                                 quat_to_axis_angle, slerp)
+                                 matrix_to_quat, quat_to_axis_angle, slerp)
 from rbm_addon.tracks import SmplMotion
 
 from .skeletons import DIALECTS
@@ -36,6 +36,14 @@ SMPL_DIRECTIONS = {
 # Tips of the SMPL end joints: 10 cm straight up from the head, 5 cm forward from the toes.
 _END_OFFSETS = {"head_end": ("head", (0, 0.1, 0)), "left_foot_end": ("left_foot", (0, 0, 0.05)),
                 "right_foot_end": ("right_foot", (0, 0, 0.05))}
+# Hinges (parent, child, grandchild, flexion axis in the SMPL T-pose): knees bend the shin
+# backwards, elbows bring the forearm forwards.
+HINGES = (("left_hip", "left_knee", "left_ankle", (1.0, 0, 0)),
+          ("right_hip", "right_knee", "right_ankle", (1.0, 0, 0)),
+          ("left_shoulder", "left_elbow", "left_wrist", (0, -1.0, 0)),
+          ("right_shoulder", "right_elbow", "right_wrist", (0, 1.0, 0)))
+# Below this mean flexion (|mean of u_parent x child direction|) a take cannot show its hinge axis.
+_MIN_FLEXION = 0.05
 # A zero pose whose bones stray further than this from the T-pose is not used as the rest pose.
 _MAX_ZERO_POSE_DEVIATION = np.deg2rad(100.0)
 
@@ -127,6 +135,39 @@ def reference_pose(src: SourceMotion, ix, smpl):
     return src.rotations[t], src.positions[t], f"frame_{t}"
 
 
+def _about(axis, angle):
+    return axis_angle_to_matrix(np.asarray(axis) * angle)
+
+
+def fix_hinge_twist(glob, smpl) -> list:
+    """Set the twist of thigh/upper arm and shin/forearm from the take's own knee/elbow motion (in place).
+
+    The rest alignment leaves each limb's twist about its own axis to the source's reference pose,
+    which can be off by tens of degrees. A knee or elbow is a hinge: the axis u_parent x c(t) of
+    the child bone direction c(t) in the parent's frame is fixed; the parent is turned about its
+    axis so that the take's mean flexion axis lies along the SMPL hinge axis, and the child about
+    its own axis so that its mean twist relative to the parent is zero. Returns the fixed children.
+    """
+    fixed = []
+    for parent, child, tip, hinge in HINGES:
+        p, c = JOINT_NAMES.index(parent), JOINT_NAMES.index(child)
+        u_p = _unit(smpl[child] - smpl[parent])
+        u_c = _unit(smpl[tip] - smpl[child])
+        local = np.einsum("tba,tbc->tac", glob[:, p], glob[:, c])
+        n = np.cross(u_p, local @ u_c).mean(axis=0)
+        n_perp, h_perp = n - (n @ u_p) * u_p, np.asarray(hinge) - (np.asarray(hinge) @ u_p) * u_p
+        if np.linalg.norm(n_perp) < _MIN_FLEXION:
+            continue
+        angle = np.arctan2(u_p @ np.cross(n_perp, h_perp), n_perp @ h_perp)
+        glob[:, p] = glob[:, p] @ _about(u_p, angle).T
+        q = matrix_to_quat(np.einsum("tba,tbc->tac", glob[:, p], glob[:, c]))
+        twist = 2 * np.arctan2(q[:, 1:] @ u_c, q[:, 0])
+        mean = np.arctan2(np.sin(twist).mean(), np.cos(twist).mean())
+        glob[:, c] = glob[:, c] @ _about(u_c, -mean)
+        fixed.append(child)
+    return fixed
+
+
 def leg_length(points) -> float:
     """Mean over both legs of hip-knee + knee-ankle (points: name -> [3])."""
     return float(np.mean([np.linalg.norm(points[f"{s}_hip"] - points[f"{s}_knee"])
@@ -153,6 +194,7 @@ def retarget(src: SourceMotion, body, fps: float = TARGET_FPS) -> SmplMotion:
             continue
         rest = (align(s_dirs, d_dirs) if s_dirs else np.eye(3)) @ ref_rot[b]
         glob[:, j] = src.rotations[:, b] @ rest.T
+    fixed = fix_hinge_twist(glob, smpl)
     local = np.einsum("tjba,tjbc->tjac", glob[:, SMPL_PARENTS[1:]], glob[:, 1:])
     poses = np.concatenate([matrix_to_axis_angle(glob[:, :1]), matrix_to_axis_angle(local)], axis=1)
 
@@ -161,6 +203,7 @@ def retarget(src: SourceMotion, body, fps: float = TARGET_FPS) -> SmplMotion:
     trans = scale * src.positions[:, ix.pos["pelvis"]] - smpl["pelvis"]
     motion = SmplMotion(betas=np.zeros(10), poses=poses, trans=trans, fps=src.fps, metadata={
         **src.metadata, "dialect": src.dialect, "source_fps": src.fps, "rest_reference": kind,
+        "hinge_twist_fixed": ",".join(fixed),
         "translation_scale": scale, "metres_per_unit": src.metres_per_unit})
     return resample(motion, fps)
 
