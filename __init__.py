@@ -8,11 +8,14 @@ import bpy
 from .operators import add_body, import_tracks, update_body_shape
 from .operators import solve
 from .operators import retarget
+from .operators import export
+from .operators import cli
 from .panels import menus, preferences, sidebar
 
 _MODULES = (preferences, import_tracks, add_body, update_body_shape, sidebar)
 _MODULES += (solve,)
 _MODULES += (retarget,)
+_MODULES += (export,)
 
 
 def _classes():
@@ -23,9 +26,11 @@ def register():
     for cls in _classes():
         bpy.utils.register_class(cls)
     menus.register()
+    cli.register()
 
 
 def unregister():
+    cli.unregister()
     menus.unregister()
     for cls in reversed(_classes()):
         bpy.utils.unregister_class(cls)

@@ -217,9 +217,10 @@ class _Progress:
             self.workspace.status_text_set(None)
 
 
-def solve_take(context, take, arm_obj, frame=-1, model=None, threads=None, progress=None):
-    """Calibrate (unless the take has a calibration), solve, and key ``arm_obj``; returns the
-    SmplMotion. The scene is written only after the solve succeeded."""
+def solve_take(context, take, arm_obj, frame=-1, model=None, threads=None, progress=None, calibrate=True):
+    """Calibrate (unless the take has a calibration; with ``calibrate`` False an uncalibrated
+    take is solved as it is), solve, and key ``arm_obj``; returns the SmplMotion. The scene is
+    written only after the solve succeeded."""
     from ..rbm_addon.solver import load_model, solve
 
     say = progress or (lambda percent, text: None)
@@ -227,12 +228,14 @@ def solve_take(context, take, arm_obj, frame=-1, model=None, threads=None, progr
     _, _, model_layout = load_model(model, threads)
     say(10, f"RBM: reading take {take.name}")
     tracks = read_take(take, context.scene)
+    cal = None
     if CALIBRATION_KEY in take:
         cal = Calibration.from_json(take[CALIBRATION_KEY])
-    else:
+    elif calibrate:
         say(20, "RBM: calibrating")
         cal = run_calibration(context, take, arm_obj, frame, model_layout, tracks)
-    tracks = cal.apply(tracks)
+    if cal is not None:
+        tracks = cal.apply(tracks)
     say(40, f"RBM: solving {tracks.num_frames} frames")
     motion = solve(tracks, model, threads=threads)
     say(85, "RBM: keying the armature")
@@ -240,7 +243,8 @@ def solve_take(context, take, arm_obj, frame=-1, model=None, threads=None, progr
     action = key_motion(context, arm_obj, motion, float(take["rbm_frame_start"]))
     if old is not None and old.users == 0:
         bpy.data.actions.remove(old)
-    take[CALIBRATION_KEY] = cal.to_json()
+    if cal is not None:
+        take[CALIBRATION_KEY] = cal.to_json()
     arm_obj["rbm_take"] = take.name
     action["rbm_take"] = take.name
     say(100, "RBM: solved")

@@ -1,0 +1,174 @@
+"""Headless: ``blender --command rbm solve INPUT -o OUT.(blend|fbx|bvh|npz) [options]``.
+
+Import the take, add the RBM body, calibrate (with ``--calibration-frame``), solve and key, then
+optionally retarget onto an armature appended from a .blend, and write the output (its format
+follows the extension). :func:`execute` is registered with ``bpy.utils.register_cli_command``
+and importable for tests. Exit codes as ``python -m rbm_addon``: 0 ok, 2 usage, 3 input error,
+4 model error; errors are one line on stderr, no traceback.
+"""
+import argparse
+import os
+import sys
+
+import bpy
+
+from ..rbm_addon.errors import RbmError, RbmInputError, RbmModelError
+from ..rbm_addon.layout import PRESET_NAMES
+from ..rbm_addon.retarget import PRESETS, load_mapping
+
+COMMAND = "rbm"
+EXIT_OK, EXIT_USAGE, EXIT_INPUT, EXIT_MODEL = 0, 2, 3, 4
+OUTPUTS = (".blend", ".fbx", ".bvh", ".npz")
+_handle = None
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(prog="blender --command rbm",
+                                     description="RBM Mocap in Blender, headless.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("solve", help="take file -> solved (and retargeted) animation",
+                       description="Import a rigid-body take, solve it to SMPL motion on the RBM body, "
+                                   "optionally retarget it onto your rig, and write OUTPUT.")
+    p.add_argument("input", help="take file (.c3d, Motive/Vicon .csv, Qualisys .tsv, generic .csv)")
+    p.add_argument("-o", "--output", required=True,
+                   help="output file: .blend (the scene), .fbx / .bvh (the rig if --rig, else the body), "
+                        ".npz (AMASS-style SMPL motion)")
+    p.add_argument("--layout", default="rbm-all", type=_layout_name,
+                   help=f"RBM layout of the take: {', '.join(PRESET_NAMES)} (default rbm-all)")
+    p.add_argument("--calibration-frame", type=_frame, default=None, metavar="N",
+                   help="take frame (0-based) where the performer stands in a T-pose; without it the "
+                        "tracks are solved as they are")
+    p.add_argument("--model", default=None, help="ONNX model with its .json card (default: the shipped one)")
+    p.add_argument("--threads", type=_count, default=None, help="solver threads (default: automatic)")
+    p.add_argument("--rig", default=None, metavar="FILE.blend", help=".blend holding the armature to retarget onto")
+    p.add_argument("--armature", default=None, metavar="NAME", help="name of the armature object in --rig")
+    p.add_argument("--mapping", default=None, metavar="MAP",
+                   help=f"bone mapping: {', '.join(PRESETS)} or a mapping .json (required with --rig)")
+    return parser
+
+
+def _layout_name(text):
+    for name in PRESET_NAMES:
+        if text.lower() in (name.lower(), "rbm-" + name.lower()):
+            return name
+    raise argparse.ArgumentTypeError(f"unknown layout {text!r}; use one of {', '.join(PRESET_NAMES)}")
+
+
+def _frame(text):
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"want a whole number >= 0, got {text!r}")
+    return value
+
+
+def _count(text):
+    value = _frame(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"want a whole number >= 1, got {text!r}")
+    return value
+
+
+def _say(message):
+    print(f"rbm: {message}", file=sys.stderr, flush=True)
+
+
+def _run_op(op, **kwargs):
+    """Call an operator; an error it reports becomes an RbmInputError with its message."""
+    try:
+        result = op(**kwargs)
+    except RuntimeError as exc:
+        raise RbmInputError(" ".join(str(exc).replace("Error:", "").split())) from None
+    if result != {'FINISHED'}:
+        raise RbmInputError(f"{op.idname_py()} did not finish ({result})")
+
+
+def append_armature(path, name):
+    """Append the armature object ``name`` from the .blend ``path`` and link it to the scene."""
+    if not os.path.isfile(path):
+        raise RbmInputError(f"--rig {path}: no such file; give the .blend holding your armature")
+    with bpy.data.libraries.load(path, link=False) as (src, dst):
+        if name not in src.objects:
+            raise RbmInputError(f"--rig {path}: no object {name!r}; it has {sorted(src.objects)[:20]}")
+        dst.objects = [name]
+    obj = dst.objects[0]
+    if obj.type != 'ARMATURE':
+        bpy.data.objects.remove(obj)
+        raise RbmInputError(f"--armature {name}: {name!r} in {path} is a {obj.type.lower()}, not an armature")
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
+def run_solve(args):
+    from . import _body
+    from .export import export_armature
+    from .retarget import retarget_onto
+    from .solve import solve_take
+
+    context = bpy.context
+    ext = os.path.splitext(args.output)[1].lower()
+    mapping = load_mapping(args.mapping) if args.rig else None
+    before = {c.name for c in bpy.data.collections}
+    _run_op(bpy.ops.import_anim.rbm_tracks, filepath=os.path.abspath(args.input), layout=args.layout)
+    take = next(c for c in bpy.data.collections if c.name not in before and "rbm_source" in c)
+    _say(f"imported {args.input}: {len(take.objects)} rigid bodies")
+    _run_op(bpy.ops.rbm.add_body, layout=args.layout)
+    body = _body.body_armature(context.view_layer.objects.active)
+    frame = -1
+    if args.calibration_frame is not None:
+        scene = context.scene
+        fps = scene.render.fps / scene.render.fps_base
+        frame = int(round(take["rbm_frame_start"] + args.calibration_frame * fps / take["rbm_fps"]))
+    motion = solve_take(context, take, body, frame, args.model, args.threads,
+                        progress=lambda percent, text: _say(text[5:]),
+                        calibrate=args.calibration_frame is not None)
+    _say(f"solved {motion.num_frames} frames at {motion.fps:g} fps")
+    target = body
+    if args.rig:
+        target = append_armature(os.path.abspath(args.rig), args.armature)
+        _, bones, scale = retarget_onto(context, body, target, mapping)
+        _say(f"retargeted onto {target.name}: {len(bones)} bones, translation scale {scale:.3g}")
+    out = os.path.abspath(args.output)
+    if ext == ".blend":
+        if not os.path.isdir(os.path.dirname(out)):
+            raise RbmInputError(f"{args.output}: the folder does not exist; create it first")
+        bpy.ops.wm.save_as_mainfile(filepath=out, copy=True)
+    else:
+        export_armature(context, body if ext == ".npz" else target, out)
+    _say(f"wrote {args.output}")
+    return EXIT_OK
+
+
+def execute(argv):
+    """The ``rbm`` command: ``argv`` is what follows ``--command rbm``; returns the exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(list(argv))
+        if os.path.splitext(args.output)[1].lower() not in OUTPUTS:
+            parser.error(f"the output must end in one of {', '.join(OUTPUTS)}, got {args.output!r}")
+        if args.rig and not (args.armature and args.mapping):
+            parser.error("--rig needs --armature NAME and --mapping rigify|mixamo|ue5|FILE.json")
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    try:
+        return run_solve(args)
+    except RbmModelError as exc:
+        _say("error: " + " ".join(str(exc).split()))
+        return EXIT_MODEL
+    except RbmError as exc:
+        _say("error: " + " ".join(str(exc).split()))
+        return EXIT_INPUT
+
+
+def register():
+    global _handle
+    _handle = bpy.utils.register_cli_command(COMMAND, execute)
+
+
+def unregister():
+    global _handle
+    if _handle is not None:
+        bpy.utils.unregister_cli_command(_handle)
+        _handle = None

@@ -1,0 +1,117 @@
+"""rbm.export: the solved motion as AMASS-style npz (``rbm_addon.exporters``), or an animated
+armature (the RBM body or a retargeted rig) as FBX / BVH through Blender's own exporters."""
+import os
+
+import bpy
+from bpy.props import StringProperty
+from bpy_extras.io_utils import ExportHelper
+
+from ..rbm_addon.calibration import Calibration
+from ..rbm_addon.errors import RbmError, RbmInputError
+from ..rbm_addon.exporters import write_motion_npz
+from . import _body
+from .solve import CALIBRATION_KEY, body_layout, find_body, read_motion
+
+FORMATS = (".npz", ".fbx", ".bvh")
+
+
+def export_armature(context, arm_obj, path):
+    """Write ``arm_obj``'s animation to ``path``; the format follows the extension."""
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in FORMATS:
+        raise RbmInputError(f"{path}: unsupported export format {ext!r}; use one of {FORMATS}")
+    if not os.path.isdir(os.path.dirname(os.path.abspath(path))):
+        raise RbmInputError(f"{path}: the folder does not exist; create it or choose another path")
+    action = arm_obj.animation_data.action if arm_obj.animation_data else None
+    if action is None:
+        raise RbmInputError(f"{arm_obj.name}: no animation to export; solve or retarget first")
+    if ext == ".npz":
+        _export_npz(arm_obj, path)
+    else:
+        _export_with_blender(context, arm_obj, path, ext, action)
+
+
+def _export_npz(arm_obj, path):
+    if _body.body_armature(arm_obj) is None:
+        raise RbmInputError(f"{arm_obj.name}: npz export writes SMPL motion, so it needs the solved "
+                            "RBM body armature; export a retargeted rig as FBX or BVH")
+    motion, _ = read_motion(arm_obj)
+    take = bpy.data.collections.get(arm_obj.get("rbm_take", ""))
+    calibration = None
+    if take is not None and CALIBRATION_KEY in take:
+        calibration = Calibration.from_json(take[CALIBRATION_KEY])
+    write_motion_npz(path, motion, layout=body_layout(arm_obj), calibration=calibration)
+
+
+def _export_with_blender(context, arm_obj, path, ext, action):
+    view_layer = context.view_layer
+    selected = [o for o in view_layer.objects if o.select_get()]
+    active = view_layer.objects.active
+    start, end = (int(round(f)) for f in action.frame_range)
+    try:
+        for obj in selected:
+            obj.select_set(False)
+        objects = [arm_obj] + [c for c in arm_obj.children if c.type == 'MESH']
+        for obj in objects:
+            obj.select_set(True)
+        view_layer.objects.active = arm_obj
+        if ext == ".fbx":
+            scene = context.scene
+            old_range = scene.frame_start, scene.frame_end
+            scene.frame_start, scene.frame_end = start, end
+            try:
+                result = bpy.ops.export_scene.fbx(
+                    filepath=path, use_selection=True, object_types={'ARMATURE', 'MESH'},
+                    add_leaf_bones=False, bake_anim=True, bake_anim_use_all_actions=False,
+                    bake_anim_use_nla_strips=False, bake_anim_simplify_factor=0.0)
+            finally:
+                scene.frame_start, scene.frame_end = old_range
+        else:
+            result = bpy.ops.export_anim.bvh(filepath=path, frame_start=start, frame_end=end,
+                                             rotate_mode='NATIVE', root_transform_only=True)
+    finally:
+        for obj in view_layer.objects:
+            obj.select_set(obj in selected)
+        view_layer.objects.active = active
+    if result != {'FINISHED'}:
+        raise RbmInputError(f"{path}: Blender's {ext[1:].upper()} exporter did not finish ({result})")
+
+
+def export_object(context, name=""):
+    """The armature ``name``; else the active armature (or the RBM body of the active mesh);
+    else the only RBM body."""
+    if name:
+        obj = bpy.data.objects.get(name)
+        if obj is None or obj.type != 'ARMATURE':
+            raise RbmInputError(f"export: {name!r} is not an armature in this file")
+        return obj
+    active = context.active_object
+    if active is not None and active.type == 'ARMATURE':
+        return active
+    return (_body.body_armature(active) if active is not None else None) or find_body(context)
+
+
+class RBM_OT_export(bpy.types.Operator, ExportHelper):
+    """Export the solved motion (AMASS-style .npz) or an animated armature (.fbx, .bvh)"""
+
+    bl_idname = "rbm.export"
+    bl_label = "Export RBM Motion"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    filename_ext = ".npz"
+    filter_glob: StringProperty(default="*.npz;*.fbx;*.bvh", options={'HIDDEN'})
+    armature: StringProperty(name="Armature", default="",
+                             description="Armature to export (empty: the active object, else the RBM body)")
+
+    def execute(self, context):
+        try:
+            obj = export_object(context, self.armature)
+            export_armature(context, obj, bpy.path.abspath(self.filepath))
+        except RbmError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"Exported {obj.name} to {self.filepath}")
+        return {'FINISHED'}
+
+
+CLASSES = (RBM_OT_export,)

@@ -1,0 +1,78 @@
+"""The headless command (``blender --command rbm solve ...``) through its execute(argv): each
+output type is written, the npz equals the Blender-free CLI's solve, retargeting onto a rig from
+a .blend works, and errors map to the documented exit codes."""
+import os
+
+import bpy
+import numpy as np
+import pytest
+
+from _pipeline import model_path, synthetic_take
+from rbm_addon import cli as core_cli
+from rbm_addon.body import load_body
+from tests.core.test_retarget import mixamo_spec, target_joints
+
+
+@pytest.fixture
+def cli(extension, empty_scene, tmp_path):
+    from bl_ext.rbm_dev.rbm_mocap.operators import cli as module
+    take = str(tmp_path / "take.csv")
+    synthetic_take(take, frames=40)
+    return module.execute, take, model_path(tmp_path)
+
+
+def test_npz_matches_the_blender_free_solve(cli, tmp_path):
+    execute, take, model = cli
+    out, ref = str(tmp_path / "out.npz"), str(tmp_path / "ref.npz")
+    assert execute(["solve", take, "-o", out, "--calibration-frame", "0", "--model", model]) == 0
+    assert core_cli.main(["solve", take, "-o", ref, "--calibration-frame", "0", "--model", model]) == 0
+    got, want = np.load(out), np.load(ref)
+    assert got["poses"].shape == want["poses"].shape == (40, 72)
+    np.testing.assert_allclose(got["poses"], want["poses"], atol=2e-3)
+    np.testing.assert_allclose(got["trans"], want["trans"], atol=1e-4)
+    assert float(got["mocap_framerate"]) == float(want["mocap_framerate"])
+    assert "rbm-layout" in str(got["layout"]) and "physical_offset" in str(got["calibration"])
+
+
+def test_blend_fbx_and_bvh_outputs(cli, tmp_path):
+    execute, take, model = cli
+    for ext in ("blend", "fbx", "bvh"):
+        out = str(tmp_path / f"out.{ext}")
+        assert execute(["solve", take, "-o", out, "--model", model]) == 0, ext
+        assert os.path.getsize(out) > 1000
+    with open(tmp_path / "out.fbx", "rb") as fh:
+        assert fh.read(18) == b"Kaydara FBX Binary"
+    bvh = (tmp_path / "out.bvh").read_text()
+    assert bvh.startswith("HIERARCHY") and "JOINT left_wrist" in bvh and "Frames: 40" in bvh
+    with bpy.data.libraries.load(str(tmp_path / "out.blend")) as (src, _):
+        assert any(name.startswith("RBM Body Armature") for name in src.objects)
+
+
+def test_retarget_onto_a_rig_from_a_blend(cli, tmp_path):
+    from test_retarget_op import CASES, build_armature
+    execute, take, model = cli
+    rest = load_body("open").rest_joints(np.zeros(10))[0]
+    case = CASES["mixamo"]
+    rig = build_armature("Mixamo Rig", mixamo_spec(target_joints({}, 100.0, 40.0, rest)),
+                         case["to_armature"], case["rotation"], case["scale"])
+    rig_file = str(tmp_path / "rig.blend")
+    bpy.data.libraries.write(rig_file, {rig})
+    bpy.data.objects.remove(rig)
+    out = str(tmp_path / "rig.bvh")
+    assert execute(["solve", take, "-o", out, "--model", model, "--rig", rig_file,
+                    "--armature", "Mixamo Rig", "--mapping", "mixamo"]) == 0
+    bvh = open(out).read()
+    assert "ROOT mixamorig:Hips" in bvh and "Frames: 40" in bvh
+
+
+def test_exit_codes(cli, tmp_path, capsys):
+    execute, take, model = cli
+    assert execute(["solve", take, "-o", str(tmp_path / "x.obj"), "--model", model]) == 2
+    assert execute(["solve", take, "-o", str(tmp_path / "x.bvh"), "--rig", "r.blend"]) == 2
+    assert execute(["solve", str(tmp_path / "missing.c3d"), "-o", str(tmp_path / "x.npz"),
+                    "--model", model]) == 3
+    assert execute(["solve", take, "-o", str(tmp_path / "x.npz"), "--model", str(tmp_path / "no.onnx")]) == 4
+    assert execute(["solve", take, "-o", str(tmp_path / "x.bvh"), "--model", model, "--rig",
+                    str(tmp_path / "none.blend"), "--armature", "A", "--mapping", "rigify"]) == 3
+    err = capsys.readouterr().err
+    assert "no such model file" in err and "Traceback" not in err
