@@ -26,6 +26,9 @@ def _atomic_write(path, write, suffix):
     try:
         with os.fdopen(fd, "wb") as f:
             write(f)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes the file private; give it the usual mode
         os.replace(tmp, path)
     except OSError as exc:
         raise RbmInputError(f"{path}: cannot write ({exc.strerror or exc}); check the path and permissions") from exc

@@ -1,4 +1,4 @@
-"""The main job's demo: load the built-in open body, pose it, and draw it to ``out/``.
+"""The main job's demo: draw the built-in open body, then solve the sample take, into ``out/``.
 
 Each step is one function taking the body and the output folder; ``main`` runs them in order,
 so later work adds a step and a line in ``STEPS``. Run from the repository root:
@@ -91,7 +91,58 @@ def picture_open_body(body, out_dir):
     return path
 
 
-STEPS = (picture_open_body,)
+def solve_sample_take(body, out_dir):
+    """The whole chain on ``examples/sample_take.c3d``: ``python -m rbm_addon solve`` (import ->
+    calibrate on frame 0 -> solve -> ``sample_take.npz``), timed as one command; the same without
+    calibration for comparison; MPJPE / MPJAE against ``examples/sample_take_truth.npz``, over the
+    whole take and after its T-pose second (printed, and saved as ``sample_take_metrics.json``);
+    ``sample_take.png``: solved frames next to the ground truth."""
+    import json
+    import subprocess
+    import time
+
+    from rbm_addon.exporters import read_motion_npz
+    from rbm_addon.tracks import SmplMotion
+    from tools.render_solve import render
+    from training.metrics import joint_positions, sequence_errors, summarize
+
+    take = os.path.join(ROOT, "examples", "sample_take.c3d")
+    truth_path = os.path.join(ROOT, "examples", "sample_take_truth.npz")
+    truth = read_motion_npz(truth_path)
+    with np.load(truth_path) as z:
+        tpose = int(z["tpose_frames"])
+
+    def tail(m):
+        return SmplMotion(betas=m.betas, poses=m.poses[tpose:], trans=m.trans[tpose:], fps=m.fps)
+
+    report, pictured = {}, None
+    for label, options, name in (("calibrated (frame 0)", ["--calibration-frame", "0"], "sample_take.npz"),
+                                 ("uncalibrated", [], "sample_take_uncalibrated.npz")):
+        path = os.path.join(out_dir, name)
+        command = [sys.executable, "-m", "rbm_addon", "solve", take, *options, "-o", path]
+        start = time.perf_counter()
+        done = subprocess.run(command, cwd=ROOT)
+        wall = time.perf_counter() - start
+        if done.returncode != 0:
+            raise SystemExit(f"solve_sample_take: `{' '.join(command)}` failed with exit code {done.returncode}")
+        motion = read_motion_npz(path)
+        whole = summarize([sequence_errors(body, motion, truth)])
+        moving = summarize([sequence_errors(body, tail(motion), tail(truth))])
+        report[label] = {"command": "python " + " ".join(command[1:]), "wall_s": round(wall, 2),
+                         "frames": motion.num_frames, "mpjpe_mm": whole["mpjpe_mm"],
+                         "pa_mpjpe_mm": whole["pa_mpjpe_mm"], "mpjae_deg": whole["mpjae_deg"],
+                         "after_tpose_mpjpe_mm": moving["mpjpe_mm"], "after_tpose_mpjae_deg": moving["mpjae_deg"]}
+        print(f"  {label:21s} MPJPE {whole['mpjpe_mm']:6.1f} mm, MPJAE {whole['mpjae_deg']:5.1f}° "
+              f"(after the T-pose {moving['mpjpe_mm']:6.1f} mm, {moving['mpjae_deg']:5.1f}°); command {wall:.2f} s")
+        pictured = pictured or motion
+    with open(os.path.join(out_dir, "sample_take_metrics.json"), "w") as fh:
+        json.dump(report, fh, indent=1)
+    return render(joint_positions(body, pictured), joint_positions(body, truth),
+                  os.path.join(out_dir, "sample_take.png"), fps=truth.fps,
+                  title="sample take: solved (calibrated on frame 0) against the ground truth")
+
+
+STEPS = (picture_open_body, solve_sample_take)
 
 
 def main(argv=None):

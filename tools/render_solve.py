@@ -18,13 +18,9 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from rbm_addon.body import SMPL_PARENTS, load_body  # noqa: E402
 from rbm_addon.exporters import read_motion_npz  # noqa: E402
+from training.metrics import joint_positions  # noqa: E402
 
 _YAW = np.radians(35.0)
-
-
-def joints_of(body, motion) -> np.ndarray:
-    """World joint positions [T,24,3] of an SmplMotion (24 joints only, no skinning)."""
-    return body.forward(motion.betas, motion.poses, motion.trans, vertex_ids=[0]).joints
 
 
 def _project(points: np.ndarray) -> np.ndarray:
@@ -88,7 +84,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     body = load_body("open")
     solved, truth = read_motion_npz(args.solved), read_motion_npz(args.truth)
-    sj, tj = joints_of(body, solved), joints_of(body, truth)
+    sj, tj = joint_positions(body, solved), joint_positions(body, truth)
     t = min(len(sj), len(tj))
     render(sj, tj, args.output, np.linspace(0, t - 1, args.frames).round().astype(int), fps=truth.fps,
            title=os.path.basename(args.solved))

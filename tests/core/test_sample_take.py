@@ -1,0 +1,88 @@
+"""The committed sample take: small, deterministic, readable as plates, calibratable to its true
+mounting offsets, and solvable end to end through the command line."""
+import os
+
+import numpy as np
+import pytest
+
+from rbm_addon import cli
+from rbm_addon.body import load_body
+from rbm_addon.calibration import calibrate
+from rbm_addon.exporters import read_motion_npz
+from rbm_addon.layout import preset
+from rbm_addon.readers import read_markers, read_tracks
+from rbm_addon.rotations import geodesic_angle
+from tests.core.test_cli import tiny_model
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+TAKE = os.path.join(ROOT, "examples", "sample_take.c3d")
+TRUTH = os.path.join(ROOT, "examples", "sample_take_truth.npz")
+MODEL = os.path.join(ROOT, "rbm_addon", "models", "rbm_all.onnx")
+LAYOUT = preset("rbm-all")
+
+
+@pytest.fixture(scope="module")
+def truth():
+    with np.load(TRUTH) as z:
+        return read_motion_npz(TRUTH), {k: z[k] for k in z.files}
+
+
+def test_files_are_small_and_complete(truth):
+    motion, z = truth
+    assert os.path.getsize(TAKE) <= 2 * 1024 * 1024
+    assert list(z["site_names"]) == LAYOUT.names
+    assert z["offset_rotation"].shape == (14, 3, 3) and z["offset_translation"].shape == (14, 3)
+    assert motion.fps == 60.0 and motion.num_frames > 4 * 60
+    assert z["clip"].item().endswith("08_04.bvh.gz")
+    angles = np.degrees(geodesic_angle(z["offset_rotation"], np.eye(3)))
+    dists = np.linalg.norm(z["offset_translation"], axis=1)
+    assert angles.max() <= 15.0 and dists.max() <= 0.02 and angles.mean() > 3 and dists.mean() > 0.005
+    tpose = int(z["tpose_frames"])
+    np.testing.assert_array_equal(motion.poses[:tpose, 1:], 0.0)  # a T-pose, then the motion
+    assert np.abs(motion.poses[tpose + int(z["blend_frames"]):, 1:]).max() > 0.3
+
+
+def test_generator_is_deterministic(tmp_path, shared_data):
+    """Regenerating gives the committed take (to float32 rounding: the C3D stores float32 mm)."""
+    from tools.make_sample_take import make
+
+    c3d, npz = make(out_dir=str(tmp_path))
+    new, old = read_markers(c3d), read_markers(TAKE)
+    assert new.labels == old.labels
+    np.testing.assert_array_equal(new.valid, old.valid)
+    np.testing.assert_allclose(new.positions, old.positions, atol=1e-5)
+    with np.load(npz) as a, np.load(TRUTH) as b:
+        assert sorted(a.files) == sorted(b.files)
+        for k in b.files:
+            if a[k].dtype.kind in "fc":
+                np.testing.assert_allclose(a[k], b[k], atol=1e-9, err_msg=k)
+            elif k not in ("layout", "calibration"):
+                np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_plates_read_back_and_calibrate_to_the_true_offsets(truth):
+    motion, z = truth
+    tracks = read_tracks(TAKE, clusters="layout", layout=LAYOUT)
+    assert tracks.names == LAYOUT.names and tracks.num_frames == motion.num_frames
+    gaps = z["gaps"]
+    for plate, marker, start, stop in gaps[gaps[:, 1] < 0]:  # whole plates occluded
+        assert not tracks.valid[start:stop, plate].any()
+    assert tracks.valid[:int(z["tpose_frames"])].all()
+    assert np.nanmedian(np.where(tracks.valid, tracks.residuals, np.nan)) < 0.002  # ~1 mm marker noise
+    cal = calibrate(tracks, LAYOUT, load_body("open"), (0, int(z["tpose_frames"])), betas=motion.betas)
+    rot_err = np.degrees(geodesic_angle(cal.physical_rotation, z["physical_rotation"]))
+    trans_err = np.linalg.norm(cal.physical_translation - z["physical_translation"], axis=1)
+    true_angles = np.degrees(geodesic_angle(z["offset_rotation"], np.eye(3)))
+    assert rot_err.mean() < 1.0 and rot_err.max() < 2.5, rot_err
+    assert rot_err.mean() < true_angles.mean() / 4
+    assert trans_err.max() < 0.015, trans_err  # mostly the placement gauge (see calibration.py)
+
+
+def test_solves_end_to_end_through_the_cli(tmp_path, capsys):
+    model = tiny_model(tmp_path / "tiny.onnx")
+    out = tmp_path / "solved.npz"
+    code = cli.main(["solve", TAKE, "--calibration-frame", "0", "--model", model, "-o", str(out)])
+    assert code == 0, capsys.readouterr().err
+    solved, truth = read_motion_npz(out), read_motion_npz(TRUTH)
+    assert solved.num_frames == truth.num_frames and solved.fps == truth.fps
+    assert solved.metadata["calibration"] and solved.metadata["layout"]
