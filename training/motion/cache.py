@@ -11,7 +11,7 @@ from rbm_addon.tracks import SmplMotion
 from .files import plain_name
 
 # Bump when readers or retargeting change what a source converts to.
-CODE_VERSION = "motion-2"
+CODE_VERSION = "motion-3"
 DEFAULT_CACHE_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__)))), ".cache", "motion")
 

@@ -7,7 +7,7 @@ T-pose bone directions. That pose is reached from a reference pose of the source
 frame, else its all-zero pose, else its frame closest to a T-pose) by one root alignment and, per
 joint, the smallest rotation taking its bone direction onto the SMPL one (two directions for the
 pelvis and the chest). Local rotations are G_parent^T G_child. Root translation is the source root
-position scaled by leg length (SMPL / source). The result is resampled to 60 Hz.
+position (the hip-joint centre) scaled by leg length (SMPL / source). The result is resampled to 60 Hz.
 """
 from __future__ import annotations
 
@@ -200,7 +200,11 @@ def retarget(src: SourceMotion, body, fps: float = TARGET_FPS) -> SmplMotion:
 
     src_pts = {k: ref_pos[v] for k, v in ix.pos.items()}
     scale = leg_length(smpl) / leg_length(src_pts)
-    trans = scale * src.positions[:, ix.pos["pelvis"]] - smpl["pelvis"]
+    # The hip-joint centre is where every dialect agrees (roots sit anywhere above it): place the
+    # SMPL hip centre at the scaled source hip centre.
+    src_mid = 0.5 * (src.positions[:, ix.pos["left_hip"]] + src.positions[:, ix.pos["right_hip"]])
+    smpl_mid = 0.5 * (smpl["left_hip"] + smpl["right_hip"]) - smpl["pelvis"]
+    trans = scale * src_mid - smpl["pelvis"] - glob[:, 0] @ smpl_mid
     motion = SmplMotion(betas=np.zeros(10), poses=poses, trans=trans, fps=src.fps, metadata={
         **src.metadata, "dialect": src.dialect, "source_fps": src.fps, "rest_reference": kind,
         "hinge_twist_fixed": ",".join(fixed),
@@ -222,3 +226,18 @@ def resample(motion: SmplMotion, fps: float) -> SmplMotion:
     trans = motion.trans[i0] * (1 - w[:, None]) + motion.trans[i1] * w[:, None]
     return SmplMotion(betas=motion.betas, poses=poses, trans=trans, fps=fps, gender=motion.gender,
                       metadata=dict(motion.metadata))
+
+
+def smpl_joints(motion: SmplMotion, body) -> np.ndarray:
+    """World joint positions [T,24,3] of ``motion`` on ``body`` (joint forward only, no skinning)."""
+    rest = body.rest_joints(motion.betas)
+    _, pos = body.joint_transforms(rest, axis_angle_to_matrix(motion.poses))
+    return pos + motion.trans[:, None]
+
+
+def mapped_source_joints(src: SourceMotion):
+    """Source positions [T,24,3] at the SMPL joints the dialect maps, and which are mapped [24]."""
+    ix = _indexed(DIALECTS[src.dialect], src)
+    mask = np.array([name in ix.pos for name in JOINT_NAMES])
+    cols = [ix.pos.get(name, 0) for name in JOINT_NAMES]
+    return src.positions[:, cols], mask
