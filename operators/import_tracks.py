@@ -18,8 +18,10 @@ from ..rbm_addon.layout import PRESET_NAMES
 from ..rbm_addon.tracks import fill_gaps
 from . import _scene
 
-_LAYOUTS = [('AUTO', "From File", "Rigid bodies as the file names them")] + [
-    (n, n if n != "rbm-all" else "RBM-All", f"RBM layout {n} (paper Table 1)") for n in PRESET_NAMES]
+_LAYOUTS = [('AUTO', "From File", "The file's rigid bodies, else markers grouped by label prefix")] + [
+    (n, n if n != "rbm-all" else "RBM-All",
+     f"Solve the plates of layout {n} (paper Table 1) from markers labelled as its sites (head_1, ...)")
+    for n in PRESET_NAMES]
 
 
 class IMPORT_ANIM_OT_rbm_tracks(bpy.types.Operator, ImportHelper):
@@ -35,7 +37,7 @@ class IMPORT_ANIM_OT_rbm_tracks(bpy.types.Operator, ImportHelper):
     directory: StringProperty(subtype='DIR_PATH', options={'HIDDEN', 'SKIP_SAVE'})
 
     layout: EnumProperty(name="Layout", items=_LAYOUTS, default='AUTO',
-                         description="RBM layout whose plates group the markers of a marker-only file")
+                         description="How markers become rigid bodies")
     cluster_map: StringProperty(name="Cluster Map", subtype='FILE_PATH', default="",
                                 description="JSON file {RBM name: [marker labels]} for marker-only files")
     up_axis: EnumProperty(name="Up Axis", default='AUTO', items=[
@@ -57,6 +59,7 @@ class IMPORT_ANIM_OT_rbm_tracks(bpy.types.Operator, ImportHelper):
         options = {}
         if self.layout != 'AUTO':
             options["layout"] = self.layout
+            options["clusters"] = "layout"
         if self.up_axis != 'AUTO':
             options["up_axis"] = self.up_axis
         if self.units != 'AUTO':
@@ -93,7 +96,7 @@ class IMPORT_ANIM_OT_rbm_tracks(bpy.types.Operator, ImportHelper):
             for path, tracks in zip(paths, takes):
                 frames = sample_frames(tracks.num_frames, tracks.fps, scene_fps, start)
                 props = {"rbm_source": path, "rbm_fps": tracks.fps, "rbm_frame_start": float(start),
-                         "rbm_read_options": json.dumps({k: v for k, v in options.items() if k != "clusters"}),
+                         "rbm_read_options": json.dumps(options),
                          "rbm_metadata": json.dumps(tracks.metadata, default=str)}
                 if self.cluster_map:
                     props["rbm_cluster_map"] = bpy.path.abspath(self.cluster_map)

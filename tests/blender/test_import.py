@@ -1,6 +1,7 @@
 """import_anim.rbm_tracks on real files: one keyed Empty per rigid body in a new collection,
 keys equal the core's tracks (Z up) at sampled frames, invalid samples unkeyed; several files
 at once; a file that fails leaves the scene exactly as it was."""
+import json
 import os
 
 import bpy
@@ -107,3 +108,25 @@ def test_failing_import_reports_and_changes_nothing(extension, empty_scene, shar
             bpy.ops.import_anim.rbm_tracks(filepath=bad)
     assert os.path.basename(bad) in str(info.value)
     assert data_state() == before
+
+
+def test_layout_option_solves_the_layouts_plates(extension, empty_scene):
+    path = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(__file__))), "examples", "sample_take.c3d")
+    assert bpy.ops.import_anim.rbm_tracks(filepath=path, layout="D") == {'FINISHED'}
+    collection = bpy.data.collections["sample_take"]
+    assert sorted(o["rbm_name"] for o in collection.objects) == sorted(
+        ["head", "chest", "l_hand", "r_hand", "l_foot", "r_foot"])
+    assert json.loads(collection["rbm_read_options"]) == {"layout": "D", "clusters": "layout"}
+
+
+def test_cluster_map_option(extension, empty_scene, shared_data, tmp_path):
+    path = os.path.join(shared_data, VICON_C3D)
+    labels = ["boite:gauche_ext", "boite:gauche_int", "boite:droite_int", "boite:droite_ext"]
+    cluster_map = tmp_path / "map.json"
+    cluster_map.write_text(json.dumps({"box": labels}))
+    assert bpy.ops.import_anim.rbm_tracks(filepath=path, cluster_map=str(cluster_map), max_gap=0.0) == {'FINISHED'}
+    (obj,) = bpy.data.collections["Vicon"].objects
+    assert obj["rbm_name"] == "box"
+    tracks = read_tracks(path, clusters={"box": labels})
+    empty_scene.frame_set(101)
+    np.testing.assert_allclose(obj.location, points_to_blender(tracks.positions[100, 0]), atol=1e-5)
