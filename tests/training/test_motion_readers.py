@@ -193,12 +193,12 @@ def test_amass_npz_smplh_and_smplx_keys(tmp_path):
         (tmp_path / "x.npz.gz").write_bytes(gzip.compress(f.read()))
     from rbm_addon.body import load_body
     body = load_body("open")
-    x = load_motion(tmp_path / "x.npz.gz", body=body)
-    assert x.fps == 30
-    np.testing.assert_allclose(axis_angle_to_matrix(x.poses[:, 0]), np.broadcast_to(Z_UP_TO_Y_UP, (t, 3, 3)),
+    x = load_motion(tmp_path / "x.npz.gz", body=body)  # resampled from 30 to 60 Hz
+    assert x.fps == 60 and x.num_frames == 2 * t - 1
+    np.testing.assert_allclose(axis_angle_to_matrix(x.poses[:, 0]), np.broadcast_to(Z_UP_TO_Y_UP, (2 * t - 1, 3, 3)),
                                atol=1e-9)
     pelvis = body.rest_joints(np.zeros(10))[0, 0]
-    np.testing.assert_allclose(x.trans + pelvis, (trans + pelvis) @ Z_UP_TO_Y_UP.T, atol=1e-12)
+    np.testing.assert_allclose(x.trans[::2] + pelvis, (trans + pelvis) @ Z_UP_TO_Y_UP.T, atol=1e-12)
     np.testing.assert_allclose(Z_UP_TO_Y_UP @ [0, 0, 1], [0, 1, 0])
 
 

@@ -79,20 +79,20 @@ def read_source(path, max_frames=None):
 def load_motion(path, *, body=None, cache_dir=None, use_cache=True) -> SmplMotion:
     """Any supported motion file -> SmplMotion at 60 Hz on ``body`` (default: the open body).
 
-    BVH/AMC results are cached under ``cache_dir`` (default ``.cache/motion/``); npz files are
-    read as they are (at their own frame rate).
+    BVH/AMC are retargeted and the result cached under ``cache_dir`` (default ``.cache/motion/``);
+    npz files are SMPL already and only resampled (slerp) to 60 Hz.
     """
     from rbm_addon.body import load_body
 
     from .amass import read_amass
     from .cache import cache_path, save_motion
-    from .retarget import retarget
+    from .retarget import TARGET_FPS, resample, retarget
 
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise RbmInputError(f"{path}: no such motion file")
     if motion_kind(path) == "npz":
-        return read_amass(path, body=body)
+        return resample(read_amass(path, body=body), TARGET_FPS)
     cached = cache_path(path, cache_dir)
     if use_cache and os.path.isfile(cached):
         motion = read_amass(cached)

@@ -32,6 +32,7 @@ class AsfSkeleton:
         self.length_unit, self.degrees = 1.0, True
         self.root_order, self.root_axis = ["tx", "ty", "tz", "rx", "ry", "rz"], np.eye(3)
         self.root_position = np.zeros(3)
+        self.root_axis_order, self._root_orientation = "XYZ", [0.0, 0.0, 0.0]
         try:
             self._parse(read_text(path))
         except (ValueError, IndexError, KeyError) as exc:
@@ -69,7 +70,7 @@ class AsfSkeleton:
                 if key == "order":
                     self.root_order = [t.lower() for t in tok[1:]]
                 elif key == "axis":
-                    self._root_axis_order = tok[1]
+                    self.root_axis_order = tok[1]
                 elif key == "position":
                     self.root_position = np.array([float(t) for t in tok[1:4]])
                 elif key == "orientation":
@@ -99,9 +100,7 @@ class AsfSkeleton:
             if bad:
                 raise RbmInputError(f"{self.path}: bone {b['name']} has dofs {bad}; only rotation "
                                     "dofs (rx ry rz) are supported on non-root bones")
-        order = getattr(self, "_root_axis_order", "XYZ")
-        self.root_axis = self._axis_matrix(self._angle(getattr(self, "_root_orientation", [0, 0, 0])), order)
-        self.root_axis_order = order
+        self.root_axis = self._axis_matrix(self._angle(self._root_orientation), self.root_axis_order)
 
     def order(self):
         """Bones in parent-before-child order with their parents."""

@@ -121,7 +121,7 @@ def forward_kinematics(joints, data):
     return rot, pos
 
 
-def read_bvh(path, dialect: str | None = None, max_frames: int | None = None) -> SourceMotion:
+def read_bvh(path, max_frames: int | None = None) -> SourceMotion:
     """Read a BVH file (``.gz`` too) into a :class:`SourceMotion` in the file's units.
 
     The dialect is recognised from the joint names (``skeletons.detect_bvh_dialect``); a
@@ -132,7 +132,7 @@ def read_bvh(path, dialect: str | None = None, max_frames: int | None = None) ->
 
     joints, frame_time, data = parse_bvh(read_text(path), path)
     names = [j.name for j in joints]
-    dialect = dialect or detect_bvh_dialect(names, path)
+    dialect = detect_bvh_dialect(names, path)
     info = DIALECTS[dialect]
     tpose = None
     if info.tpose_frame0:

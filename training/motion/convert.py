@@ -15,12 +15,13 @@ from rbm_addon.errors import RbmError
 from . import find_motion_files, load_motion, motion_kind
 from .cache import DEFAULT_CACHE_DIR, cache_path
 
-DEFAULT_MOTION_DIR = os.path.join(os.path.dirname(DEFAULT_CACHE_DIR), "..", "..", "shared", "data", "motion")
+_REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+DEFAULT_MOTION_DIR = os.path.normpath(os.path.join(_REPO, "..", "shared", "data", "motion"))
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--motion", default=os.path.normpath(DEFAULT_MOTION_DIR), help="folder of motion files")
+    ap.add_argument("--motion", default=DEFAULT_MOTION_DIR, help="folder of motion files")
     ap.add_argument("--out", default=DEFAULT_CACHE_DIR, help="cache folder (AMASS-style npz)")
     ap.add_argument("--force", action="store_true", help="convert again even when cached")
     args = ap.parse_args(argv)

@@ -11,6 +11,8 @@ position (the hip-joint centre) scaled by leg length (SMPL / source). The result
 """
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 
 from rbm_addon.body import JOINT_NAMES, SMPL_PARENTS
@@ -101,12 +103,11 @@ def _pairs(dialect, joint, src_pos, smpl):
     return src, dst
 
 
-def _indexed(dialect, src: SourceMotion) -> "object":
-    """The dialect with joint names replaced by source indices."""
+def _indexed(dialect, src: SourceMotion) -> SimpleNamespace:
+    """The dialect's ``pos`` / ``orient`` maps with source joint names replaced by indices."""
     idx = {n: i for i, n in enumerate(src.names)}
-    return type("Ix", (), {"pos": {k: idx[v] for k, v in dialect.pos.items() if v is not None},
-                           "orient": {k: (None if v is None else idx[v])
-                                      for k, v in dialect.orient.items()}})
+    return SimpleNamespace(pos={k: idx[v] for k, v in dialect.pos.items() if v is not None},
+                           orient={k: (None if v is None else idx[v]) for k, v in dialect.orient.items()})
 
 
 def _primary_deviation(ix, rot_pos, smpl):
