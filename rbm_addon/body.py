@@ -126,11 +126,13 @@ class BodyModel:
         """Rigid transforms along this body's tree (see :func:`rigid_transforms`)."""
         return rigid_transforms(self.parents, rest_joints, local_rot)
 
-    def forward(self, betas, pose, trans, vertex_ids=None) -> BodyOutput:
+    def forward(self, betas, pose, trans, vertex_ids=None, dtype=np.float64) -> BodyOutput:
         """Pose the body: betas [B] or [T,B], pose [T,24,3] axis-angle, trans [T,3].
 
         With ``vertex_ids`` only those vertices are shaped, posed and skinned (the cheap path
-        for RBM sites); ``vertices`` is then [T,len(vertex_ids),3].
+        for RBM sites); ``vertices`` is then [T,len(vertex_ids),3]. ``dtype=np.float32`` skins
+        in single precision (about twice as fast for all vertices, ~1e-6 m from float64);
+        joints and rotations stay float64.
         """
         pose = np.asarray(pose, dtype=np.float64).reshape(-1, NUM_JOINTS, 3)
         t = pose.shape[0]
@@ -148,7 +150,10 @@ class BodyModel:
         if self.posedirs is not None:
             pose_feature = (local_rot[:, 1:] - np.eye(3)).reshape(t, -1)
             v_shaped = v_shaped + np.einsum("vcp,tp->tvc", self.posedirs[ids], pose_feature)
-        verts = skin(v_shaped, self.weights[ids], rot, pos, rest) + trans[:, None]
+        dt = np.dtype(dtype)
+        verts = skin(v_shaped.astype(dt, copy=False), self.weights[ids].astype(dt, copy=False),
+                     rot.astype(dt, copy=False), pos.astype(dt, copy=False), rest.astype(dt, copy=False))
+        verts += trans[:, None].astype(dt, copy=False)
         return BodyOutput(vertices=verts, joints=pos + trans[:, None], rotations=rot)
 
 

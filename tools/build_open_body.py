@@ -387,6 +387,9 @@ def main(argv=None):
           f" mean shape {e_mean.mean():.1f} mm (max {e_mean.max():.1f}); held-out true shapes "
           f"{e_true.mean():.1f} mm mean / {e_true.max():.1f} max; held-out PCA shapes "
           f"{e_model.mean():.1f} mm mean / {e_model.max():.1f} max")
+    print("  held-out per joint, mean/max mm: " + ", ".join(
+        f"{name} {m:.1f}/{x:.1f}" for name, m, x in zip(JOINT_NAMES, e_true.mean(axis=0), e_true.max(axis=0))
+        if not name.startswith("right_")))
 
     kintree = np.stack([SMPL_PARENTS, np.arange(24)]).astype(np.uint32)   # root parent 4294967295
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
