@@ -10,12 +10,14 @@ from .operators import solve
 from .operators import retarget
 from .operators import export
 from .operators import cli
+from .operators import place_sites
 from .panels import menus, preferences, sidebar
 
 _MODULES = (preferences, import_tracks, add_body, update_body_shape, sidebar)
 _MODULES += (solve,)
 _MODULES += (retarget,)
 _MODULES += (export,)
+_MODULES += (place_sites,)
 
 
 def _classes():
