@@ -214,3 +214,25 @@ def test_performers_and_validation_split(shared_data):
     assert not any(f.lower().endswith((".asf", ".csv", ".xls")) for f in files)
     with pytest.raises(RbmError):
         performer_of("somewhere/take.bvh")
+
+
+def test_damaged_files_raise_only_rbm_errors(shared_data, tmp_path):
+    import random
+    rng = random.Random(7)
+    bvh = gzip.decompress(open(_p(shared_data, "motion/accad_bvh/Female1/Female1_A01_Stand.bvh.gz"), "rb").read())
+    folder = _p(shared_data, "motion/hdm05_amc/mm")
+    amc = gzip.decompress(open(os.path.join(folder, sorted(os.listdir(folder))[1]), "rb").read())
+    asf = open(os.path.join(folder, "HDM_mm.asf"), "rb").read()
+    for k in range(24):
+        which, data = [("t.bvh", bvh), ("HDM_mm_1.amc", amc), ("HDM_mm.asf", asf)][k % 3]
+        cut = bytearray(data[:rng.randrange(len(data))] if k % 2 else data)
+        for _ in range(k % 5):
+            cut[rng.randrange(len(cut))] = rng.randrange(256)
+        files = {"t.bvh": bvh, "HDM_mm_1.amc": amc, "HDM_mm.asf": asf, which: bytes(cut)}
+        for name, content in files.items():
+            (tmp_path / name).write_bytes(content)
+        target = tmp_path / ("t.bvh" if which == "t.bvh" else "HDM_mm_1.amc")
+        try:
+            load_motion(target, use_cache=False)
+        except RbmError:
+            pass

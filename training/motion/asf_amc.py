@@ -35,8 +35,9 @@ class AsfSkeleton:
         self.root_axis_order, self._root_orientation = "XYZ", [0.0, 0.0, 0.0]
         try:
             self._parse(read_text(path))
-        except (ValueError, IndexError, KeyError) as exc:
-            raise RbmInputError(f"{path}: malformed ASF skeleton ({exc!r})") from exc
+        except (ValueError, IndexError, KeyError, TypeError) as exc:
+            raise RbmInputError(f"{path}: malformed ASF skeleton ({exc!r}); check its :bonedata "
+                                "begin/end blocks") from exc
         if not self.bones:
             raise RbmInputError(f"{path}: no :bonedata in this ASF file; is it an Acclaim skeleton?")
 
@@ -95,6 +96,8 @@ class AsfSkeleton:
             elif section == "hierarchy" and key not in ("begin", "end"):
                 self.children.setdefault(tok[0], []).extend(tok[1:])
         for b in self.bones.values():
+            if b["direction"].shape != (3,) or not np.isfinite(b["length"]) or len(b["axis"]) != 3:
+                raise ValueError(f"bone {b['name']}: direction, length or axis incomplete")
             b["C"] = self._axis_matrix(self._angle(b["axis"]), b["axis_order"])
             bad = [d for d in b["dofs"] if d not in _ROT_DOFS]
             if bad:
@@ -138,6 +141,8 @@ def parse_amc(text: str, skeleton: AsfSkeleton, path="AMC") -> dict:
                                 "AMC file is truncated or not :FULLY-SPECIFIED")
         try:
             out[name] = np.array(vals, dtype=float).reshape(frames, counts[name])
+            if not np.isfinite(out[name]).all():
+                raise ValueError("NaN or infinite value")
         except ValueError as exc:
             raise RbmInputError(f"{path}: non-numeric value for bone {name} ({exc})") from exc
     if frames == 0:

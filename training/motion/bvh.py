@@ -88,9 +88,11 @@ def parse_bvh(text: str, path="BVH"):
         bad = [c for c in j.channels if c not in _ROT and c not in _POS]
         if bad:
             raise RbmInputError(f"{path}: joint {j.name} has unknown channels {bad}")
-    if first == 0 or values.size < frames * first or frame_time <= 0:
+    if (first == 0 or frames < 1 or values.size < frames * first or not frame_time > 0
+            or not np.isfinite(values).all()):
         raise RbmInputError(f"{path}: {values.size} motion values for {frames} frames of {first} "
-                            f"channels (frame time {frame_time}); the file is truncated or malformed")
+                            f"channels (frame time {frame_time}); the file is truncated or malformed "
+                            "(or holds NaN)")
     return joints, frame_time, values[:frames * first].reshape(frames, first)
 
 
