@@ -158,6 +158,16 @@ def test_per_frame_betas(open_body):
         np.testing.assert_allclose(out.joints[f], one.joints[0], atol=1e-12)
 
 
+def test_float32_skinning_matches_float64(open_body):
+    rng = np.random.default_rng(5)
+    pose, trans, betas = rng.normal(scale=0.4, size=(4, 24, 3)), rng.normal(size=(4, 3)), rng.normal(size=10)
+    f64 = open_body.forward(betas, pose, trans)
+    f32 = open_body.forward(betas, pose, trans, dtype=np.float32)
+    assert f32.vertices.dtype == np.float32 and f32.joints.dtype == np.float64
+    np.testing.assert_allclose(f32.vertices, f64.vertices, atol=1e-5)
+    np.testing.assert_array_equal(f32.joints, f64.joints)
+
+
 # ------------------------------------------------------------------ SMPL .pkl files
 
 class _Py2Pickler(pickle._Pickler):
@@ -288,3 +298,4 @@ def test_unreadable_and_unsupported_files(tmp_path):
         load_body(other)
     with pytest.raises(RbmModelError, match="no such"):
         load_body(tmp_path / "missing.npz")
+
