@@ -16,18 +16,14 @@ def preferences(context):
 
 
 def remove_ids(ids):
-    """Delete data-blocks made by a failed operator (objects first, then their data)."""
+    """Delete data-blocks made by a failed operator (objects first, then what they used)."""
     ids = [i for i in ids if i is not None]
-    order = (bpy.types.Object, bpy.types.Collection, bpy.types.Action, bpy.types.Mesh,
-             bpy.types.Armature)
-    for kind in order:
+    for kind, store in ((bpy.types.Object, bpy.data.objects), (bpy.types.Collection, bpy.data.collections),
+                        (bpy.types.Action, bpy.data.actions), (bpy.types.Mesh, bpy.data.meshes),
+                        (bpy.types.Armature, bpy.data.armatures)):
         for idb in ids:
             if isinstance(idb, kind):
-                collection = {bpy.types.Object: bpy.data.objects,
-                              bpy.types.Collection: bpy.data.collections,
-                              bpy.types.Action: bpy.data.actions, bpy.types.Mesh: bpy.data.meshes,
-                              bpy.types.Armature: bpy.data.armatures}[kind]
-                collection.remove(idb)
+                store.remove(idb)
 
 
 def new_empty(name, display='ARROWS', size=0.1):
