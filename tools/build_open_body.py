@@ -101,9 +101,11 @@ def fetch_assets(cache=CACHE) -> str:
     if digest != WHEEL_SHA256:
         sys.exit(f"{wheel}: sha256 {digest} is not the anny 0.6.2 wheel's; delete it and rerun")
     out = os.path.join(cache, "wheel")
+    needed = tuple(MPFB + n for n in ("LICENSE.md", "3dobjs/base.obj", "targets/macrodetails/",
+                                      "rigs/standard/weights.default.json"))
     if not os.path.exists(os.path.join(out, MPFB, "LICENSE.md")):
         with zipfile.ZipFile(wheel) as z:
-            z.extractall(out, [n for n in z.namelist() if n.startswith(MPFB)])
+            z.extractall(out, [n for n in z.namelist() if n.startswith(needed)])
     return os.path.join(out, MPFB)
 
 
@@ -119,6 +121,8 @@ def read_obj(path):
             elif line.startswith("f "):
                 group.append([int(tok.split("/")[0]) - 1 for tok in line.split()[1:]])
     quads = np.array(groups["body"], dtype=np.int64)
+    if quads.shape[1] != 4 or quads.max() >= NUM_BODY:
+        sys.exit(f"{path}: the body group is not {NUM_BODY} vertices of quads; not anny 0.6.2's base mesh")
     ids = {g: np.unique(np.concatenate([np.asarray(f) for f in faces]))
            for g, faces in groups.items() if faces}
     return np.asarray(verts, dtype=np.float64) * 0.1, ids, quads
@@ -310,7 +314,7 @@ def pca(samples, k, chunk=4000):
         dirs[s:s + chunk] = (x[:, s:s + chunk] - mean[s:s + chunk]).T @ (u[:, :k] / np.sqrt(ev[:k]))
     # Fix each component's sign: positive coefficients stretch the body vertically (taller).
     height = (mean.reshape(-1, 3)[:, 1] - mean.reshape(-1, 3)[:, 1].mean())
-    dirs *= np.sign(height @ dirs.reshape(-1, 3, k)[:, 1])
+    dirs *= np.where(height @ dirs.reshape(-1, 3, k)[:, 1] < 0, -1.0, 1.0)
     sigma = np.sqrt(ev[:k] / (len(x) - 1))
     return mean, dirs * sigma, np.cumsum(ev) / ev.sum()
 
