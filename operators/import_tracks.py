@@ -87,9 +87,8 @@ class IMPORT_ANIM_OT_rbm_tracks(bpy.types.Operator, ImportHelper):
             return {'CANCELLED'}
 
         scene = context.scene
-        if self.set_scene_rate:
-            scene.render.fps, scene.render.fps_base = scene_frame_rate(takes[0].fps)
-        scene_fps = scene.render.fps / scene.render.fps_base
+        rate = scene_frame_rate(takes[0].fps) if self.set_scene_rate else (scene.render.fps, scene.render.fps_base)
+        scene_fps = rate[0] / rate[1]
         start = scene.frame_start
         built, last = [], start
         try:
@@ -108,6 +107,7 @@ class IMPORT_ANIM_OT_rbm_tracks(bpy.types.Operator, ImportHelper):
             raise
         for collection, _ in built:
             scene.collection.children.link(collection)
+        scene.render.fps, scene.render.fps_base = rate
         if self.set_frame_range:
             scene.frame_end = max(start, math.ceil(last - 1e-6))
         bodies = sum(len(t.names) for t in takes)

@@ -151,3 +151,17 @@ def test_body_panel_shows_shape_sliders_for_the_active_body(extension, empty_sce
         panel.draw(type("P", (), {"layout": layout})(), bpy.context)
         assert [c[1] for c in layout.calls if c[0] == "prop"] == [f"beta_{k:02d}" for k in range(10)]
         assert ("operator", "rbm.update_body_shape") in layout.calls
+
+
+def test_failure_while_building_the_body_leaves_nothing(extension, empty_scene, monkeypatch):
+    body_mod = importlib.import_module(MODULE + ".operators._body")
+
+    def fail(*args, **kw):
+        raise RuntimeError("injected site failure")
+
+    monkeypatch.setattr(body_mod, "add_site", fail)
+    before = {k: sorted(getattr(bpy.data, k).keys()) for k in ("objects", "collections", "meshes", "armatures")}
+    with pytest.raises(RuntimeError, match="injected site failure"):
+        bpy.ops.rbm.add_body(layout="rbm-all")
+    assert {k: sorted(getattr(bpy.data, k).keys()) for k in before} == before
+    assert not bpy.context.scene.collection.children

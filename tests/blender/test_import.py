@@ -1,6 +1,7 @@
 """import_anim.rbm_tracks on real files: one keyed Empty per rigid body in a new collection,
 keys equal the core's tracks (Z up) at sampled frames, invalid samples unkeyed; several files
 at once; a file that fails leaves the scene exactly as it was."""
+import importlib
 import json
 import os
 
@@ -8,6 +9,7 @@ import bpy
 import numpy as np
 import pytest
 
+from blender_env import MODULE
 from rbm_addon.axes import points_to_blender, quats_to_blender
 from rbm_addon.readers import read_tracks
 
@@ -130,3 +132,20 @@ def test_cluster_map_option(extension, empty_scene, shared_data, tmp_path):
     tracks = read_tracks(path, clusters={"box": labels})
     empty_scene.frame_set(101)
     np.testing.assert_allclose(obj.location, points_to_blender(tracks.positions[100, 0]), atol=1e-5)
+
+
+def test_failure_while_building_removes_everything_made(extension, empty_scene, shared_data, monkeypatch):
+    keys = importlib.import_module(MODULE + ".operators._keys")
+    real, calls = keys.key_object_transforms, []
+
+    def fail_on_third(*args, **kw):
+        calls.append(1)
+        if len(calls) == 3:
+            raise RuntimeError("injected keying failure")
+        return real(*args, **kw)
+
+    monkeypatch.setattr(keys, "key_object_transforms", fail_on_third)
+    before = data_state()
+    with pytest.raises(RuntimeError, match="injected keying failure"):
+        bpy.ops.import_anim.rbm_tracks(filepath=os.path.join(shared_data, ROTATION_C3D))
+    assert len(calls) == 3 and data_state() == before
