@@ -34,7 +34,7 @@ def evaluated_vertices(context, mesh_obj):
     evaluated = mesh_obj.evaluated_get(context.evaluated_depsgraph_get())
     mesh = evaluated.to_mesh()
     try:
-        co = np.empty(3 * len(mesh.vertices), dtype=np.float64)
+        co = np.empty(3 * len(mesh.vertices), dtype=np.float32)
         mesh.vertices.foreach_get("co", co)
     finally:
         evaluated.to_mesh_clear()

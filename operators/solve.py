@@ -82,7 +82,7 @@ def _fcurves(obj):
 
 
 def _keys_of(fc):
-    co = np.empty(2 * len(fc.keyframe_points), dtype=np.float64)
+    co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)   # the property's own type: fast path
     fc.keyframe_points.foreach_get("co", co)
     return co.reshape(-1, 2)
 
