@@ -69,20 +69,20 @@ def draw_mesh(ax, vertices, faces, yaw_deg=0.0, title=""):
 
 
 def picture_open_body(body, out_dir):
-    """``open_body.png``: each demo pose at beta = 0, front and side views, plus beta0 = -2 / +2."""
+    """``open_body.png``: each demo pose at beta = 0 (front view above, side view below), and
+    beta0 = -2 / +2 in the last column."""
     rows = list(demo_poses().items())
     poses = np.stack([p for _, p in rows])
     posed = body.forward(np.zeros(body.num_betas), poses, np.zeros(3)).vertices
-    panels = [(f"{name}, front", posed[k], 0) for k, (name, _) in enumerate(rows)]
-    panels += [(f"{name}, side", posed[k], 90) for k, (name, _) in enumerate(rows)]
-    for b0 in (-2.0, 2.0):
+    fig, axes = plt.subplots(2, len(rows) + 1, figsize=(2.6 * (len(rows) + 1), 8.4))
+    for k, (name, _) in enumerate(rows):
+        draw_mesh(axes[0, k], posed[k], body.faces, 0, f"{name}, front")
+        draw_mesh(axes[1, k], posed[k], body.faces, 90, f"{name}, side")
+    for ax, b0 in zip(axes[:, -1], (-2.0, 2.0)):
         betas = np.zeros(body.num_betas)
         betas[0] = b0
         v = body.forward(betas, poses[:1], np.zeros(3)).vertices[0]
-        panels.append((f"β0 = {b0:+.0f} ({np.ptp(v[:, 1]):.2f} m)", v, 0))
-    fig, axes = plt.subplots(1, len(panels), figsize=(2.4 * len(panels), 4.4))
-    for ax, (title, v, yaw) in zip(axes, panels):
-        draw_mesh(ax, v, body.faces, yaw, title)
+        draw_mesh(ax, v, body.faces, 0, f"β0 = {b0:+.0f}: {np.ptp(v[:, 1]):.2f} m tall")
     fig.suptitle(f"open body: {body.num_vertices} vertices, {len(body.faces)} triangles", fontsize=10)
     fig.tight_layout()
     path = os.path.join(out_dir, "open_body.png")
