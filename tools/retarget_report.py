@@ -1,6 +1,6 @@
 """Retargeting error per source dialect: mapped source joints vs SMPL joints of the open body.
 
-    python tools/retarget_report.py [--motion ../shared/data/motion] [--per-dialect 4]
+    python tools/retarget_report.py [--motion DIR] [--per-dialect 4]
 
 For each file, the source skeleton is retargeted at its own frame rate (no resampling), the SMPL
 joints come from forward kinematics on the open body (β = 0), and the mapped source joints are

@@ -177,7 +177,7 @@ def leg_length(points) -> float:
 
 
 def retarget(src: SourceMotion, body, fps: float = TARGET_FPS) -> SmplMotion:
-    """Retarget a :class:`SourceMotion` onto ``body``'s SMPL tree at β = 0 -> :class:`SmplMotion` at ``fps``."""
+    """Retarget a :class:`SourceMotion` onto ``body``'s SMPL tree (β = 0) -> SmplMotion at ``fps``."""
     dialect = DIALECTS[src.dialect]
     ix = _indexed(dialect, src)
     smpl = smpl_points(body)
