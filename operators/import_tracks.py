@@ -43,9 +43,11 @@ class IMPORT_ANIM_OT_rbm_tracks(bpy.types.Operator, ImportHelper):
     up_axis: EnumProperty(name="Up Axis", default='AUTO', items=[
         ('AUTO', "From File", "What the file says, else the format's convention"),
         ('Y', "Y Up", "The file's vertical axis is Y"), ('Z', "Z Up", "The file's vertical axis is Z")])
-    units: EnumProperty(name="Units", default='AUTO', items=[
-        ('AUTO', "From File", "What the file says"), ('m', "Metres", ""), ('cm', "Centimetres", ""),
-        ('mm', "Millimetres", "")])
+    units: EnumProperty(name="Units", default='AUTO',
+                        description="Length units of Vicon and generic CSV files (C3D, Motive and "
+                                    "Qualisys files state theirs)",
+                        items=[('AUTO', "From File", "What the file says"), ('m', "Metres", ""),
+                               ('cm', "Centimetres", ""), ('mm', "Millimetres", "")])
     max_gap: FloatProperty(name="Fill Gaps Up To", default=0.1, min=0.0, soft_max=1.0,
                            unit='TIME_ABSOLUTE',
                            description="Fill invalid runs up to this long (seconds; 0 = none)")
