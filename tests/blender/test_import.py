@@ -149,3 +149,22 @@ def test_failure_while_building_removes_everything_made(extension, empty_scene, 
     with pytest.raises(RuntimeError, match="injected keying failure"):
         bpy.ops.import_anim.rbm_tracks(filepath=os.path.join(shared_data, ROTATION_C3D))
     assert len(calls) == 3 and data_state() == before
+
+
+def test_units_and_up_axis_options_reach_the_reader(extension, empty_scene, tmp_path):
+    from rbm_addon.rotations import quat_normalize
+    from rbm_addon.tracks import RigidBodyTracks
+    from rbm_addon.writers import write_generic_csv
+
+    rng = np.random.default_rng(2)
+    tracks = RigidBodyTracks(["a", "b"], 50.0, rng.normal(size=(20, 2, 3)),
+                             quat_normalize(rng.normal(size=(20, 2, 4))), np.ones((20, 2), bool))
+    path = str(tmp_path / "take.csv")
+    write_generic_csv(tracks, path)
+    assert bpy.ops.import_anim.rbm_tracks(filepath=path, units="mm", up_axis="Z") == {'FINISHED'}
+    objs = {o["rbm_name"]: o for o in bpy.data.collections["take"].objects}
+    empty_scene.frame_set(6)
+    ref = read_tracks(path, units="mm", up_axis="Z")
+    x, y, z = tracks.positions[5, 1]
+    np.testing.assert_allclose(ref.positions[5, 1], 1e-3 * np.array([x, z, -y]), atol=1e-9)  # mm, Z up
+    np.testing.assert_allclose(objs["b"].location, points_to_blender(ref.positions[5, 1]), atol=1e-6)
