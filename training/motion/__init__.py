@@ -15,9 +15,10 @@ from rbm_addon.tracks import SmplMotion
 
 from .files import plain_name
 
-# Held out from training for validation: one CMU subject (MotionBuilder-friendly BVH) and one
-# HDM05 actor (ASF/AMC).
-VALIDATION_PERFORMERS = ("cmu:08", "hdm05:mm")
+# Held out from training for validation (about 3.6 of the 77 minutes): CMU subject 06
+# (MotionBuilder-friendly BVH: walk, basketball dribbling, 1.9 min) and HDM05 actor mm
+# (ASF/AMC, all 11 motion classes, 1.7 min).
+VALIDATION_PERFORMERS = ("cmu:06", "hdm05:mm")
 
 _KINDS = ((".bvh", "bvh"), (".amc", "amc"), (".npz", "npz"))
 
