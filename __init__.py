@@ -29,9 +29,11 @@ def register():
         bpy.utils.register_class(cls)
     menus.register()
     cli.register()
+    retarget.register_properties()
 
 
 def unregister():
+    retarget.unregister_properties()
     cli.unregister()
     menus.unregister()
     for cls in reversed(_classes()):

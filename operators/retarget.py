@@ -1,20 +1,41 @@
 """rbm.retarget: bake the solved SMPL motion of an RBM body onto a user armature, with a bone
-mapping preset (Rigify, Mixamo, UE5 mannequin) or a custom mapping JSON (the core's
-``rbm_addon.retarget``: rest-pose aware, translation scaled by leg length)."""
+mapping preset (Rigify, Mixamo, UE5 mannequin), a custom mapping JSON, or the bones picked in the
+target's own bone map (``Object.rbm_bone_map``: one bone name per SMPL joint, filled from a preset
+with rbm.fill_bone_map and saved as JSON in the extension's user folder with rbm.save_bone_map).
+The maths is the core's ``rbm_addon.retarget`` (rest-pose aware, translation scaled by leg length)."""
+import os
+
 import bpy
 import numpy as np
-from bpy.props import BoolProperty, EnumProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, PointerProperty, StringProperty
 
 from ..rbm_addon.axes import YUP_TO_ZUP
+from ..rbm_addon.body import JOINT_NAMES
 from ..rbm_addon.errors import RbmError, RbmInputError
-from ..rbm_addon.retarget import Skeleton, load_mapping, retarget
-from . import _body, _keys
+from ..rbm_addon.retarget import BoneMapping, Skeleton, load_mapping, retarget, save_mapping
+from . import _body, _keys, _scene
 from .solve import find_body, read_motion
 
 MAPPINGS = [('rigify', "Rigify", "Rigify's generated deform bones (DEF-, else ORG-, else metarig names)"),
             ('mixamo', "Mixamo", "Mixamo rigs (mixamorig:Hips, ...)"),
             ('ue5', "UE5 Mannequin", "Unreal Engine 5 mannequin (pelvis, spine_01, thigh_l, ...)"),
             ('CUSTOM', "Custom", "A mapping JSON file {\"bones\": {SMPL joint: bone}}")]
+
+
+class RbmBoneMap(bpy.types.PropertyGroup):
+    """The target bone picked for each SMPL joint (empty: unmapped)."""
+
+    __annotations__ = {j: StringProperty(name=j, default="", description=f"Bone driven by SMPL's {j}")
+                       for j in JOINT_NAMES}
+
+
+def bone_map_of(target) -> BoneMapping:
+    """The target's picked bones as a BoneMapping (validated: unique bones)."""
+    picked = {j: getattr(target.rbm_bone_map, j) for j in JOINT_NAMES if getattr(target.rbm_bone_map, j)}
+    if not picked:
+        raise RbmInputError(f"{target.name}: its bone map is empty; pick bones (or fill it from a preset) "
+                            "or choose a mapping file")
+    return BoneMapping(name=f"{target.name} bone map", bones=picked)
 
 
 def armature_skeleton(arm_obj) -> Skeleton:
@@ -84,7 +105,8 @@ class RBM_OT_retarget(bpy.types.Operator):
     target: StringProperty(name="Target", default="", description="Your armature (empty: the active object)")
     mapping: EnumProperty(name="Mapping", items=MAPPINGS, default='rigify')
     mapping_file: StringProperty(name="Mapping File", subtype='FILE_PATH', default="",
-                                 description="Custom mapping JSON (with Mapping = Custom)")
+                                 description="Custom mapping JSON (with Mapping = Custom; empty: the "
+                                 "target's bone map)")
     replace: BoolProperty(name="Replace Existing Keys", default=False, options={'SKIP_SAVE'})
 
     def invoke(self, context, event):
@@ -106,10 +128,13 @@ class RBM_OT_retarget(bpy.types.Operator):
             if target.animation_data and target.animation_data.action and not self.replace:
                 raise RbmInputError(f"{target.name} already has the action "
                                     f"{target.animation_data.action.name!r}; confirm (replace=True) to replace it")
-            spec = bpy.path.abspath(self.mapping_file) if self.mapping == 'CUSTOM' else self.mapping
-            if not spec:
-                raise RbmInputError("retarget: Mapping is Custom but no mapping file is set; choose a JSON file")
-            _, bones, scale = retarget_onto(context, source, target, load_mapping(spec))
+            if self.mapping != 'CUSTOM':
+                mapping = load_mapping(self.mapping)
+            elif self.mapping_file:
+                mapping = load_mapping(bpy.path.abspath(self.mapping_file))
+            else:
+                mapping = bone_map_of(target)
+            _, bones, scale = retarget_onto(context, source, target, mapping)
         except RbmError as exc:
             self.report({'ERROR'}, str(exc))
             return {'CANCELLED'}
@@ -118,4 +143,66 @@ class RBM_OT_retarget(bpy.types.Operator):
         return {'FINISHED'}
 
 
-CLASSES = (RBM_OT_retarget,)
+class _OnTarget:
+    target: StringProperty(name="Target", default="", description="Your armature (empty: the active object)")
+
+
+class RBM_OT_fill_bone_map(_OnTarget, bpy.types.Operator):
+    """Fill the target armature's bone map from a mapping preset (bones it lacks stay empty)"""
+
+    bl_idname = "rbm.fill_bone_map"
+    bl_label = "Fill Bone Map"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    preset: EnumProperty(name="Preset", items=MAPPINGS[:-1], default='rigify')
+
+    def execute(self, context):
+        try:
+            target = find_target(context, self.target)
+            bones = load_mapping(self.preset).resolve([b.name for b in target.data.bones])
+        except RbmError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        for joint in JOINT_NAMES:
+            setattr(target.rbm_bone_map, joint, bones.get(joint, ""))
+        self.report({'INFO'}, f"{target.name}: {len(bones)} of 24 SMPL joints mapped from {self.preset}")
+        return {'FINISHED'}
+
+
+class RBM_OT_save_bone_map(_OnTarget, bpy.types.Operator):
+    """Save the target armature's bone map as a mapping JSON in the extension's user folder"""
+
+    bl_idname = "rbm.save_bone_map"
+    bl_label = "Save Bone Map"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    name: StringProperty(name="Name", default="my_rig")
+
+    def execute(self, context):
+        try:
+            target = find_target(context, self.target)
+            name = bpy.path.clean_name(self.name) or "mapping"
+            mapping = bone_map_of(target)
+            mapping.name = name
+            folder = bpy.utils.extension_path_user(_scene.ROOT_PACKAGE, path="mappings", create=True)
+            path = os.path.join(folder, name + ".json")
+            save_mapping(mapping, path)
+        except RbmError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        except OSError as exc:
+            self.report({'ERROR'}, f"cannot write the bone map ({exc.strerror or exc})")
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"Saved bone map to {path}")
+        return {'FINISHED'}
+
+
+def register_properties():
+    bpy.types.Object.rbm_bone_map = PointerProperty(type=RbmBoneMap)
+
+
+def unregister_properties():
+    del bpy.types.Object.rbm_bone_map
+
+
+CLASSES = (RbmBoneMap, RBM_OT_retarget, RBM_OT_fill_bone_map, RBM_OT_save_bone_map)

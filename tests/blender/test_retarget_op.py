@@ -2,11 +2,13 @@
 a Y-up centimetre Mixamo armature rotated and scaled as FBX imports are): end effectors follow
 the RBM body's, measured on Blender's evaluated pose."""
 import json
+import os
 
 import bpy
 import numpy as np
 import pytest
 
+from conftest import MODULE
 from rbm_addon.body import JOINT_NAMES, load_body
 from rbm_addon.retarget import load_mapping
 from rbm_addon.tracks import SmplMotion
@@ -156,3 +158,28 @@ def effector_error_custom(source, target, bones):
     frames = bpy.context.scene.frame_start + np.arange(0, FRAMES, 5)
     return np.linalg.norm(world_heads(target, [bones[e] for e in EFFECTORS], frames)
                           - world_heads(source, EFFECTORS, frames), axis=-1)
+
+
+def test_bone_map_picked_on_the_target_saved_and_used(solved_body):
+    spec = rigify_spec(target_joints({}, 1.0, 40.0, OPEN_REST))
+    spec = [(n.replace("DEF-", "b_"), p and p.replace("DEF-", "b_"), h, t) for n, p, h, t in spec]
+    target = build_armature("picked rig", spec)
+    picks = {j: c[0].replace("DEF-", "b_") for j, c in load_mapping("rigify").bones.items()}
+    with pytest.raises(RuntimeError, match="bone map is empty"):
+        bpy.ops.rbm.retarget(target=target.name, mapping='CUSTOM')
+    for joint, bone in picks.items():                  # what picking bones in the list does
+        setattr(target.rbm_bone_map, joint, bone)
+    assert bpy.ops.rbm.save_bone_map(target=target.name, name="picked") == {'FINISHED'}
+    saved = load_mapping(os.path.join(bpy.utils.extension_path_user(MODULE, path="mappings"), "picked.json"))
+    assert {j: c[0] for j, c in saved.bones.items()} == picks
+    assert bpy.ops.rbm.retarget(target=target.name, mapping='CUSTOM') == {'FINISHED'}
+    assert effector_error_custom(solved_body, target, picks).max() < 5e-4
+    target.rbm_bone_map.spine1 = picks["pelvis"]
+    with pytest.raises(RuntimeError, match="duplicate target bone"):
+        bpy.ops.rbm.save_bone_map(target=target.name, name="bad")
+
+
+def test_fill_bone_map_from_a_preset(solved_body):
+    target = build_armature("rigify rig", rigify_spec(target_joints({}, 1.0, 40.0, OPEN_REST)))
+    assert bpy.ops.rbm.fill_bone_map(target=target.name, preset='rigify') == {'FINISHED'}
+    assert target.rbm_bone_map.left_elbow == "DEF-forearm.L" and target.rbm_bone_map.left_hand == ""
