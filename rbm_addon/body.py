@@ -2,7 +2,9 @@
 
 The forward pass is the usual short sequence of named steps: shape blend shapes, joint
 regression, pose blend shapes, rigid joint transforms along the kinematic tree, skinning.
-Coordinates are the model's own (Y up, metres); frames are vectorised.
+Coordinates are the model's own (Y up, metres); frames are vectorised. Sources: the built-in
+open body (``rbm_addon/data/open_body.npz``), an SMPL .npz, or an SMPL v1.0/v1.1 .pkl read
+through a restricted unpickler (no chumpy or scipy needed; nothing else is allowed to load).
 """
 from __future__ import annotations
 
@@ -204,12 +206,15 @@ def _from_arrays(arrays, name) -> BodyModel:
     if missing:
         raise RbmModelError(f"{name}: missing SMPL keys {missing}; an SMPL model file has "
                             f"{list(required) + ['posedirs', 'kintree_table']}")
-    kintree = arrays.get("kintree_table")
-    parents = SMPL_PARENTS if kintree is None else np.asarray(kintree)[0].astype(np.int64)
-    return BodyModel(
-        v_template=arrays["v_template"], shapedirs=arrays["shapedirs"],
-        J_regressor=arrays["J_regressor"], weights=arrays["weights"], faces=arrays["f"],
-        parents=parents, posedirs=arrays.get("posedirs"), name=name)
+    try:
+        kintree = arrays.get("kintree_table")
+        parents = SMPL_PARENTS if kintree is None else np.asarray(kintree)[0].astype(np.int64)
+        return BodyModel(
+            v_template=arrays["v_template"], shapedirs=arrays["shapedirs"],
+            J_regressor=arrays["J_regressor"], weights=arrays["weights"], faces=arrays["f"],
+            parents=parents, posedirs=arrays.get("posedirs"), name=name)
+    except (TypeError, ValueError, IndexError) as exc:   # arrays of the wrong kind
+        raise RbmModelError(f"{name}: SMPL arrays of the wrong type or shape ({exc})") from exc
 
 
 def _load_npz(path) -> BodyModel:

@@ -292,6 +292,11 @@ def test_unreadable_and_unsupported_files(tmp_path):
     listy.write_bytes(pickle.dumps([1, 2, 3]))
     with pytest.raises(RbmModelError, match="dict"):
         load_body(listy)
+    wrong = tmp_path / "wrong.pkl"
+    wrong.write_bytes(pickle.dumps({k: "text" for k in ("v_template", "shapedirs", "J_regressor",
+                                                        "weights", "f")}))
+    with pytest.raises(RbmModelError, match="wrong.pkl.*wrong type"):
+        load_body(wrong)
     other = tmp_path / "model.fbx"
     other.write_bytes(b"x")
     with pytest.raises(RbmModelError, match=r"supported: .*npz.*pkl"):
