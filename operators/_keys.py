@@ -2,13 +2,15 @@
 
 Blender 4.4+ (and 5.x, which removed ``Action.fcurves``) store keys in layered actions:
 slot -> layer -> keyframe strip -> channelbag -> F-curves. Blender 4.2-4.3 keep F-curves on the
-action itself. Keys are linear: a dense mocap take needs no Bézier handles, and a gap (invalid
+action itself. Channelbag F-curves take a group name only from 5.0 on (4.4-4.5 leave them
+ungrouped; groups only affect how editors list channels). Keys are linear: a dense mocap take needs no Bézier handles, and a gap (invalid
 samples, left unkeyed) is bridged linearly.
 """
 import bpy
 import numpy as np
 
 LAYERED_ACTIONS = bpy.app.version >= (4, 4, 0)
+_GROUP_NAME_ARGUMENT = bpy.app.version >= (5, 0, 0)
 _LINEAR = 1  # KeyframeInterpolation enum value of 'LINEAR' (CONSTANT 0, LINEAR 1, BEZIER 2)
 
 
@@ -29,9 +31,11 @@ def new_action(obj, name):
 
 
 def _fcurve(channels, data_path, index, group):
-    if LAYERED_ACTIONS:
+    if not LAYERED_ACTIONS:
+        return channels.fcurves.new(data_path, index=index, action_group=group)
+    if _GROUP_NAME_ARGUMENT:
         return channels.fcurves.new(data_path, index=index, group_name=group)
-    return channels.fcurves.new(data_path, index=index, action_group=group)
+    return channels.fcurves.new(data_path, index=index)
 
 
 def key_channels(channels, data_path, frames, values, group):

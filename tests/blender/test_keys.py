@@ -85,6 +85,9 @@ def test_pose_bone_keys_24_bones_10k_frames(keys, scene_mod, empty_scene):
 
     points = fcurve_points(action, obj)
     assert len(points) == 24 * 4 + 3
+    if bpy.app.version >= (5, 0, 0):  # channels listed per bone in the editors
+        bag = action.layers[0].strips[0].channelbag(obj.animation_data.action_slot)
+        assert [g.name for g in bag.groups] == list(JOINT_NAMES)
     np.testing.assert_allclose(points[('pose.bones["pelvis"].location', 2)][:, 1], root[:, 2], atol=1e-6)
     np.testing.assert_allclose(points[('pose.bones["left_wrist"].rotation_quaternion', 3)][:, 1],
                                quats[:, 20, 3], atol=1e-6)
