@@ -94,3 +94,22 @@ def test_cache_round_trip_and_key(shared_data, body, tmp_path):
     np.testing.assert_allclose(again.trans, first.trans, atol=1e-12)
     os.utime(path, ns=(0, 10**9))
     assert cache_path(path, cache) != stored
+
+
+@pytest.mark.parametrize("rel", ["motion/hdm05_amc/bd/HDM_bd_jogLeftCircle4StepsRstart_001_120.amc.gz",
+                                 "motion/cmu_bvh_mb/02/02_01.bvh.gz"])
+def test_source_conventions_bend_knees_and_elbows_anatomically(shared_data, body, rel, monkeypatch):
+    # Without the hinge-twist step, the rest alignment alone (ASF axis frames / BVH Euler orders
+    # taken literally) must already bend knees about +X and elbows forwards (left -Y, right +Y):
+    # a wrong axis convention would bend them sideways or backwards.
+    import training.motion.retarget as rt
+    monkeypatch.setattr(rt, "fix_hinge_twist", lambda glob, smpl: [])
+    src = read_source(os.path.join(shared_data, rel))
+    motion = rt.retarget(src, body, fps=src.fps)
+    for joint, axis, least in (("left_knee", 0, 0.95), ("right_knee", 0, 0.95),
+                               ("left_elbow", 1, -0.75), ("right_elbow", 1, 0.75)):
+        v = motion.poses[:, JOINT_NAMES.index(joint)]
+        angle = np.linalg.norm(v, axis=-1)
+        bent = angle > np.deg2rad(20)
+        mean = np.mean(v[bent, axis] / angle[bent])
+        assert (mean > least) if least > 0 else (mean < least), (joint, mean)
