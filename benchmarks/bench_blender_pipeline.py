@@ -20,8 +20,7 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path[:0] = [ROOT, os.path.join(ROOT, "tests", "blender")]
-import conftest  # noqa: E402  (redirects BLENDER_USER_RESOURCES, then imports bpy)
-import bpy  # noqa: E402
+from blender_env import USER_RESOURCES, bpy, enable_extension  # noqa: E402  (redirects the user folder)
 
 from rbm_addon.body import load_body  # noqa: E402
 from rbm_addon.layout import preset  # noqa: E402
@@ -68,7 +67,7 @@ def main(argv=None):
     else:
         print(f"model: {model}")
 
-    conftest.enable_extension()
+    enable_extension()
     from bl_ext.rbm_dev.rbm_mocap.operators.solve import find_body, find_take, solve_take
 
     steps = []
@@ -102,7 +101,7 @@ def main(argv=None):
         print(f"{name:42s} {secs:8.2f}")
     print(f"{'end to end (import + body + calibrate + solve + key)':42s} {total:8.2f}   (target <= 20 s)")
     shutil.rmtree(tmp, ignore_errors=True)
-    shutil.rmtree(conftest.USER_RESOURCES, ignore_errors=True)
+    shutil.rmtree(USER_RESOURCES, ignore_errors=True)
 
 
 if __name__ == "__main__":
