@@ -6,8 +6,10 @@ T-pose) and G_src_b(rest) the source frame in the pose where the source skeleton
 T-pose bone directions. That pose is reached from a reference pose of the source (its T-pose
 frame, else its all-zero pose, else its frame closest to a T-pose) by one root alignment and, per
 joint, the smallest rotation taking its bone direction onto the SMPL one (two directions for the
-pelvis and the chest). Local rotations are G_parent^T G_child. Root translation is the source root
-position (the hip-joint centre) scaled by leg length (SMPL / source). The result is resampled to 60 Hz.
+pelvis and the chest). Thigh/upper-arm and shin/forearm twists are then set from the take's own
+knee and elbow hinge axes (:func:`fix_hinge_twist`). Local rotations are G_parent^T G_child. Root
+translation is the source root position (the hip-joint centre) scaled by leg length (SMPL /
+source). The result is resampled to 60 Hz (slerp).
 """
 from __future__ import annotations
 
