@@ -70,14 +70,14 @@ def _table(rows, summary) -> str:
     return "\n".join(lines)
 
 
-def load_motions(folder):
+def load_motions(folder, body=None):
     """[(relative name, SmplMotion)] of every supported motion file under ``folder``, sorted."""
     from . import motion
 
     paths = sorted(motion.find_motion_files(folder))
     if not paths:
         raise RbmInputError(f"{folder}: no supported motion files (BVH, ASF/AMC, AMASS npz) found")
-    return [(os.path.relpath(p, folder), motion.load_motion(p)) for p in paths]
+    return [(os.path.relpath(p, folder), motion.load_motion(p, body=body)) for p in paths]
 
 
 def main(argv=None) -> int:
@@ -93,9 +93,10 @@ def main(argv=None) -> int:
     from rbm_addon.solver import solve
 
     try:
-        summary, rows = evaluate_motions(load_motions(args.motion),
+        body = load_body("open")
+        summary, rows = evaluate_motions(load_motions(args.motion, body),
                                          lambda tracks: solve(tracks, args.model, threads=1),
-                                         load_body("open"), preset(args.layout))
+                                         body, preset(args.layout))
     except RbmError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -127,10 +127,11 @@ def validation_metrics(onnx_path, config) -> dict:
     from .evaluate import evaluate_motions
     from .train import load_corpus
 
-    _, val = load_corpus(config)
+    body = load_body("open")
+    _, val = load_corpus(config, body)
     summary, _ = evaluate_motions([(v.name, v.motion) for v in val],
                                   lambda tracks: solve(tracks, onnx_path, threads=1),
-                                  load_body("open"), preset(config.get("layout", "rbm-all")))
+                                  body, preset(config.get("layout", "rbm-all")))
     return summary
 
 

@@ -80,7 +80,7 @@ def learning_rate(config: dict, progress: float) -> float:
         steps - 1, int(progress * steps))
 
 
-def load_corpus(config: dict):
+def load_corpus(config: dict, body=None):
     """(train items, validation items) of the config's motion folder, split by performer."""
     from . import motion
 
@@ -90,7 +90,7 @@ def load_corpus(config: dict):
     train, val = [], []
     for path in motion.find_motion_files(folder):
         performer = motion.performer_of(path)
-        item = MotionItem(os.path.relpath(path, folder), performer, motion.load_motion(path))
+        item = MotionItem(os.path.relpath(path, folder), performer, motion.load_motion(path, body=body))
         (val if performer in motion.VALIDATION_PERFORMERS else train).append(item)
     return train, val
 
@@ -103,7 +103,7 @@ def prepare_data(config: dict, progress=print):
     layout, body = preset(config.get("layout", "rbm-all")), load_body("open")
     aug = Augment(**config.get("augment", {}))
     window, seed = int(config.get("window", 120)), int(config.get("seed", 0))
-    train, val = load_corpus(config)
+    train, val = load_corpus(config, body)
     if not train or not val:
         raise SystemExit(f"training: {len(train)} training and {len(val)} validation sequences; "
                          "both splits must be non-empty")
@@ -132,6 +132,8 @@ def run(config: dict, resume=False, budget_minutes=None, threads=None, max_steps
     torch.manual_seed(seed)
     run_dir = config.get("run_dir") or os.path.join(CACHE, "runs", config["name"])
     os.makedirs(run_dir, exist_ok=True)
+    if not resume and os.path.exists(os.path.join(run_dir, "log.txt")):
+        os.remove(os.path.join(run_dir, "log.txt"))  # a fresh run starts a fresh log
     budget = 60.0 * float(budget_minutes if budget_minutes is not None
                           else config.get("budget_minutes", 30))
     max_steps = int(max_steps if max_steps is not None else config.get("max_steps", 10 ** 9))

@@ -85,7 +85,7 @@ def test_split_by_performer(monkeypatch):
 
     files = ["x/08_01.bvh", "x/07_01.bvh", "x/HDM_mm_a.amc", "x/HDM_bd_a.amc"]
     monkeypatch.setattr(motion, "find_motion_files", lambda folder: files)
-    monkeypatch.setattr(motion, "load_motion", lambda p: toy(130, 0))
+    monkeypatch.setattr(motion, "load_motion", lambda p, body=None: toy(130, 0))
     tr, val = train.load_corpus({"motion_dir": "x"})
     performers = {motion.performer_of(f) for f in files}
     held_out = performers & set(motion.VALIDATION_PERFORMERS)
