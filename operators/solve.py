@@ -190,6 +190,8 @@ def read_motion(arm_obj):
                                 "rest of the solve; solve again")
         quats.append(np.stack([k[:, 1] for k in keys], axis=1))
     root = f'pose.bones["{bpy.utils.escape_identifier(JOINT_NAMES[0])}"].location'
+    if any((root, i) not in curves or len(curves[(root, i)].keyframe_points) != len(frames) for i in range(3)):
+        raise RbmInputError(f"{arm_obj.name}: the root bone lost its location keys; solve again")
     locs = np.stack([_keys_of(curves[(root, i)])[:, 1] for i in range(3)], axis=1)
     rest = _scene.bone_rest_quaternions(arm_obj, JOINT_NAMES)
     local = smpl_local_quaternions(np.stack(quats, axis=1), rest[None])
