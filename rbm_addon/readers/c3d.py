@@ -49,7 +49,8 @@ class C3dFile:
     """The parsed content of one C3D file: header, parameters, points and rotations.
 
     ``params`` maps "GROUP:NAME" to a numpy array (numbers) or a list of strings; ``points``
-    [T,P,3] in file units and frame; ``point_valid`` [T,P]; ``rotations`` [T,R,4,4] or None.
+    [T,P,3] in file units and frame; ``point_valid`` [T,P] (residual word >= 0, finite, not all
+    zero); ``rotations`` [T,R,4,4] or None.
     """
 
     def __init__(self, data: bytes, source: str):
@@ -218,7 +219,6 @@ class C3dFile:
         if self.frames <= 0 or used == 0:
             self.points = np.zeros((max(self.frames, 0), used, 3))
             self.point_valid = np.zeros((max(self.frames, 0), used), bool)
-            self.point_residual = np.zeros((max(self.frames, 0), used))
             return
         if frame_bytes == 0:
             raise self._error("frames hold no data (0 points and 0 analog samples)")
@@ -230,23 +230,23 @@ class C3dFile:
             self.warnings.append(f"truncated: the header declares {self.frames} frames, the file "
                                  f"holds {have}; read those")
             self.frames = int(have)
-        raw = self._data[offset:offset + self.frames * frame_bytes]
+        raw = memoryview(self._data)[offset:offset + self.frames * frame_bytes]
         if self.is_float:
             block = self._floats(raw) if self.processor == "dec" else \
                 np.frombuffer(raw, self._e + "f4")
         else:
             block = self._ints(raw)
         block = block.reshape(self.frames, used * 4 + analog)[:, :used * 4].reshape(self.frames, used, 4)
-        xyz = block[..., :3].astype(np.float64)
-        word = block[..., 3].astype(np.float64)
+        raw_xyz = block[..., :3]
+        with np.errstate(invalid="ignore"):
+            valid = block[..., 3] >= 0                                 # False for NaN too
+            valid &= np.isfinite(raw_xyz).all(-1) & (raw_xyz != 0).any(-1)
+        xyz = raw_xyz.astype(np.float64)
         if not self.is_float:
             xyz *= self.scale
-        with np.errstate(invalid="ignore"):
-            valid = (word >= 0) & np.isfinite(xyz).all(-1) & np.isfinite(word) & (xyz != 0).any(-1)
-            resid = np.where(valid, np.mod(np.nan_to_num(word), 256) * self.scale, 0.0)
-        self.points = np.where(valid[..., None], xyz, 0.0)
+        xyz[~valid] = 0.0
+        self.points = xyz
         self.point_valid = valid
-        self.point_residual = resid
 
     def _analog_per_frame(self) -> int:
         used = self.number("ANALOG:USED")
@@ -344,7 +344,8 @@ def c3d_markers(c: C3dFile, up_axis=None) -> MarkerTracks:
     for key in _MODEL_OUTPUTS:
         outputs |= {s.strip() for s in c.strings(f"POINT:{key}")}
     keep = [i for i, lab in enumerate(c.labels) if lab.strip() not in outputs]
-    pos = c.points[:, keep] * k @ conv.T
+    pts = c.points if len(keep) == len(c.labels) else c.points[:, keep]
+    pos = (pts.reshape(-1, 3) @ (k * conv.T)).reshape(pts.shape)           # units and axes, one GEMM
     meta = _metadata(c, up, how, units)
     return MarkerTracks([c.labels[i] for i in keep], c.rate, pos, c.point_valid[:, keep], meta)
 

@@ -15,42 +15,131 @@ import re
 import numpy as np
 
 from ..errors import RbmInputError, RbmLayoutError
-from ..rotations import matrix_to_quat
+from ..rotations import quat_to_matrix
 from ..tracks import MarkerTracks, RigidBodyTracks
 
 _GPA_FRAMES = 400
 _SKIP = re.compile(r"^(unlabeled|unlabelled|\*)", re.IGNORECASE)
 
 
+def _minors(g):
+    """The 12 2x2 minors of the top and bottom row pairs of 4x4 matrices g(i, j) -> [T]."""
+    s0 = g(0, 0) * g(1, 1) - g(1, 0) * g(0, 1)
+    s1 = g(0, 0) * g(1, 2) - g(1, 0) * g(0, 2)
+    s2 = g(0, 0) * g(1, 3) - g(1, 0) * g(0, 3)
+    s3 = g(0, 1) * g(1, 2) - g(1, 1) * g(0, 2)
+    s4 = g(0, 1) * g(1, 3) - g(1, 1) * g(0, 3)
+    s5 = g(0, 2) * g(1, 3) - g(1, 2) * g(0, 3)
+    c5 = g(2, 2) * g(3, 3) - g(3, 2) * g(2, 3)
+    c4 = g(2, 1) * g(3, 3) - g(3, 1) * g(2, 3)
+    c3 = g(2, 1) * g(3, 2) - g(3, 1) * g(2, 2)
+    c2 = g(2, 0) * g(3, 3) - g(3, 0) * g(2, 3)
+    c1 = g(2, 0) * g(3, 2) - g(3, 0) * g(2, 2)
+    c0 = g(2, 0) * g(3, 1) - g(3, 0) * g(2, 1)
+    return s0, s1, s2, s3, s4, s5, c0, c1, c2, c3, c4, c5
+
+
+def _det4(m):
+    """Determinants of 4x4 matrices given as a nested list m[i][j] of [T] arrays."""
+    s0, s1, s2, s3, s4, s5, c0, c1, c2, c3, c4, c5 = _minors(lambda i, j: m[i][j])
+    return s0 * c5 - s1 * c4 + s2 * c3 + s3 * c2 - s4 * c1 + s5 * c0
+
+
+def _adjugate4(m):
+    """Adjugate of 4x4 matrices given as a nested list m[i][j] of [T] arrays -> [4,4,T]."""
+    g = lambda i, j: m[i][j]
+    s0, s1, s2, s3, s4, s5, c0, c1, c2, c3, c4, c5 = _minors(g)
+    adj = [[g(1, 1) * c5 - g(1, 2) * c4 + g(1, 3) * c3, -g(0, 1) * c5 + g(0, 2) * c4 - g(0, 3) * c3,
+            g(3, 1) * s5 - g(3, 2) * s4 + g(3, 3) * s3, -g(2, 1) * s5 + g(2, 2) * s4 - g(2, 3) * s3],
+           [-g(1, 0) * c5 + g(1, 2) * c2 - g(1, 3) * c1, g(0, 0) * c5 - g(0, 2) * c2 + g(0, 3) * c1,
+            -g(3, 0) * s5 + g(3, 2) * s2 - g(3, 3) * s1, g(2, 0) * s5 - g(2, 2) * s2 + g(2, 3) * s1],
+           [g(1, 0) * c4 - g(1, 1) * c2 + g(1, 3) * c0, -g(0, 0) * c4 + g(0, 1) * c2 - g(0, 3) * c0,
+            g(3, 0) * s4 - g(3, 1) * s2 + g(3, 3) * s0, -g(2, 0) * s4 + g(2, 1) * s2 - g(2, 3) * s0],
+           [-g(1, 0) * c3 + g(1, 1) * c1 - g(1, 2) * c0, g(0, 0) * c3 - g(0, 1) * c1 + g(0, 2) * c0,
+            -g(3, 0) * s3 + g(3, 1) * s1 - g(3, 2) * s0, g(2, 0) * s3 - g(2, 1) * s1 + g(2, 2) * s0]]
+    return np.array(adj)
+
+
+def _horn_quaternion(s, g, ok):
+    """Unit quaternions [T,4] (w,x,y,z) of the rotations maximising sum w (R a)·b, from the
+    cross-covariances s [3,3,T] = sum w a b^T and the bounds g [T] = (|a|^2 + |b|^2)/2 (Horn 1987);
+    frames not ``ok`` [T] are left to the caller.
+
+    The largest eigenvalue of Horn's 4x4 key matrix K is found by Newton's method on its
+    characteristic polynomial from the upper bound g (Theobald's QCP, 2005); the eigenvector is
+    the largest column of adj(K - lambda I). Degenerate frames (collinear markers) fall back to
+    numpy's eigh. Everything is elementwise over frames, which is much faster than a batched SVD.
+    Returns (q, lambda).
+    """
+    (sxx, sxy, sxz), (syx, syy, syz), (szx, szy, szz) = s
+    k = [[sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
+         [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
+         [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
+         [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz]]
+    c2 = -2.0 * sum(x * x for row in s for x in row)
+    c1 = -8.0 * (sxx * (syy * szz - syz * szy) - sxy * (syx * szz - syz * szx) + sxz * (syx * szy - syy * szx))
+    c0 = _det4(k)
+    lam = g.copy()
+    for _ in range(50):
+        p = ((lam * lam + c2) * lam + c1) * lam + c0
+        dp = (4.0 * lam * lam + 2.0 * c2) * lam + c1
+        step = p / np.where(dp == 0, 1.0, dp)
+        lam = lam - step
+        if np.all(np.abs(step) <= 1e-15 * np.maximum(g, 1e-300)):
+            break
+    shifted = [[k[i][j] - (lam if i == j else 0.0) for j in range(4)] for i in range(4)]
+    adj = _adjugate4(shifted)                                    # [4,4,T]
+    norms = (adj * adj).sum(0)                                   # squared column norms [4,T]
+    col = np.argmax(norms, 0)
+    v = np.take_along_axis(adj, col[None, None], 1)[:, 0].T      # [T,4]
+    size = np.sqrt(np.take_along_axis(norms, col[None], 0)[0])
+    bad = ok & ~(size > 1e-10 * np.maximum(g, 1e-300) ** 3)
+    if bad.any():
+        kk = np.nan_to_num(np.moveaxis(np.array(k)[:, :, bad], -1, 0), posinf=0.0, neginf=0.0)
+        _, vec = np.linalg.eigh(kk)
+        v[bad] = vec[..., -1]
+        size[bad] = 1.0
+    return v / np.where(size > 0, size, 1.0)[:, None], lam
+
+
 def kabsch(ref, x, w):
     """Weighted rigid fit of ``ref`` [M,3] onto ``x`` [T,M,3] with weights ``w`` [T,M].
 
     Returns (R [T,3,3], t [T,3], residual [T] RMS misfit, ok [T] = at least 3 weighted markers).
-    Frames that are not ``ok`` get R = I, t = 0, residual 0.
+    Frames that are not ``ok`` get R = I, t = 0, residual 0. See :func:`_horn_quaternion`.
+    """
+    _, r, t, res, ok = kabsch_quat(ref, x, w)
+    return r, t, res, ok
+
+
+def kabsch_quat(ref, x, w):
+    """As :func:`kabsch`, returning (q [T,4] unit quaternions (w,x,y,z), R, t, residual, ok).
+
+    Work is arranged as GEMMs and elementwise operations over frames (no batched small matmuls).
     """
     ref = np.asarray(ref, dtype=np.float64)
     x = np.asarray(x, dtype=np.float64)
-    w = np.where(np.asarray(w, dtype=np.float64) > 0, np.asarray(w, dtype=np.float64), 0.0)
-    x = np.where(w[..., None] > 0, x, 0.0)
-    wsum = w.sum(-1)
+    w = np.asarray(w, dtype=np.float64)
+    w = np.where(w > 0, w, 0.0)
+    t_len, m = w.shape
     ok = (w > 0).sum(-1) >= 3
-    ws = np.where(ok, wsum, 1.0)
-    ca = (w @ ref) / ws[:, None]                                   # [T,3]
-    cb = np.einsum("tm,tmk->tk", w, x) / ws[:, None]
-    a = ref[None] - ca[:, None]                                    # [T,M,3]
-    b = x - cb[:, None]
-    h = np.einsum("tm,tmi,tmj->tij", w, a, b)                      # sum w a b^T
-    u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(vt.transpose(0, 2, 1) @ u.transpose(0, 2, 1)))
-    d = np.where(d == 0, 1.0, d)
-    vt[:, 2, :] *= d[:, None]
-    r = vt.transpose(0, 2, 1) @ u.transpose(0, 2, 1)
-    t = cb - np.einsum("tij,tj->ti", r, ca)
-    fit = np.einsum("tij,mj->tmi", r, ref) + t[:, None]
-    res = np.sqrt(np.einsum("tm,tm->t", w, ((fit - x) ** 2).sum(-1)) / ws)
-    r = np.where(ok[:, None, None], r, np.eye(3))
-    t = np.where(ok[:, None], t, 0.0)
-    return r, t, np.where(ok, res, 0.0), ok
+    ws = np.where(ok, w.sum(-1), 1.0)
+    wx = x * w[..., None]                                          # hidden markers weigh 0
+    ca = (w @ ref) / ws[:, None]                                   # [T,3] weighted centroids
+    cb = wx.sum(1) / ws[:, None]
+    # s[j, i] = sum_m w ref_mi x_mj - W ca_i cb_j, as one GEMM
+    s = (wx.transpose(2, 0, 1).reshape(3 * t_len, m) @ ref).reshape(3, t_len, 3).transpose(2, 0, 1)
+    s = s - ws * ca.T[:, None, :] * cb.T[None, :, :]               # [3(i),3(j),T]
+    ga = w @ (ref * ref).sum(-1) - ws * (ca * ca).sum(-1)
+    gb = (wx * x).sum((1, 2)) - ws * (cb * cb).sum(-1)
+    q, _ = _horn_quaternion(np.ascontiguousarray(s), 0.5 * (ga + gb), ok)
+    q = np.where(ok[:, None], q, [1.0, 0.0, 0.0, 0.0])
+    r = quat_to_matrix(q)
+    t = np.where(ok[:, None], cb - np.einsum("tij,tj->ti", r, ca), 0.0)
+    fit = (r.reshape(t_len * 3, 3) @ ref.T).reshape(t_len, 3, m).transpose(0, 2, 1)  # one GEMM
+    misfit = fit + t[:, None] - x                                  # explicit: no cancellation
+    res = np.sqrt(((misfit * misfit).sum(-1) * w).sum(-1) / ws)
+    return q, r, t, np.where(ok, res, 0.0), ok
 
 
 def estimate_reference(x, valid):
@@ -169,10 +258,10 @@ def solve_clusters(markers: MarkerTracks, clusters="prefix", layout=None) -> Rig
                 warn.append(f"cluster {name!r}: its {len(cols)} markers are never all visible "
                             f"together, so its geometry cannot be estimated; left out")
                 continue
-        r, t, e, ok = kabsch(ref, x, v)
+        q, _, t, e, ok = kabsch_quat(ref, x, v)
         names.append(name)
         pos.append(t)
-        quat.append(matrix_to_quat(r))
+        quat.append(q)
         valid.append(ok)
         res.append(e)
         used[name] = {"labels": [markers.labels[c] for c in cols], "reference": ref.tolist()}

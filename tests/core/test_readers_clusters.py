@@ -101,3 +101,30 @@ def test_solve_with_explicit_map_and_with_layout_geometry():
         solve_clusters(mk, {"x": ["l_forearm_1", "l_forearm_2", "nope"]})
     with pytest.raises(RbmInputError, match="at least 3"):
         solve_clusters(mk, {"x": ["l_forearm_1", "l_forearm_2"]})
+
+
+def svd_reference(ref, x):
+    """Textbook unweighted Kabsch by SVD (an independent implementation)."""
+    a, b = ref - ref.mean(0), x - x.mean(0)
+    u, _, vt = np.linalg.svd(a.T @ b)
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    return vt.T @ np.diag([1, 1, d]) @ u.T
+
+
+def test_horn_solution_equals_svd_kabsch_on_noisy_data():
+    _, _, x = posed(t_len=50, seed=3, noise=5e-3)
+    rr, tt, res, ok = kabsch(REF, x, np.ones((50, 4)))
+    for k in range(50):
+        r = svd_reference(REF, x[k])
+        np.testing.assert_allclose(rr[k], r, atol=1e-9)
+        fit = REF @ r.T + (x[k].mean(0) - r @ REF.mean(0))
+        assert abs(res[k] - np.sqrt(((fit - x[k]) ** 2).sum(-1).mean())) < 1e-12
+
+
+def test_collinear_markers_give_a_finite_fitting_rotation():
+    ref = np.array([[0.0, 0, 0], [0.05, 0, 0], [0.1, 0, 0]])
+    r = axis_angle_to_matrix(np.array([0.3, -0.5, 1.0]))
+    x = (ref @ r.T + [1, 2, 3])[None]
+    rr, tt, res, ok = kabsch(ref, x, np.ones((1, 3)))
+    assert ok[0] and np.isfinite(rr).all() and np.isclose(np.linalg.det(rr[0]), 1)
+    assert res[0] < 1e-9
