@@ -43,6 +43,7 @@ _CHAIN_CHILD = {
     "left_wrist": "left_hand", "right_collar": "right_shoulder", "right_shoulder": "right_elbow",
     "right_elbow": "right_wrist", "right_wrist": "right_hand",
 }
+_CHUNK = 4096  # frames posed at once
 _LEGS = (("left_hip", "left_knee", "left_ankle"), ("right_hip", "right_knee", "right_ankle"))
 
 
@@ -253,10 +254,8 @@ def retarget(motion: SmplMotion, body: BodyModel, skeleton: Skeleton, bones: dic
         raise RbmInputError(f"retarget: unknown SMPL joints {unknown}; use {JOINT_NAMES}")
     _check_hierarchy(skeleton, bones)
 
-    rest_j = body.rest_joints(motion.betas)[0] @ w.T          # SMPL rest joints, armature space
-    local = axis_angle_to_matrix(motion.poses)
-    g_src = body.joint_transforms(body.rest_joints(motion.betas), local)[0]
-    g_src = w @ g_src @ w.T                                    # W·G_s·Wᵀ  [T,24,3,3]
+    rest = body.rest_joints(motion.betas)
+    rest_j = rest[0] @ w.T                                     # SMPL rest joints, armature space
     heads = skeleton.heads
     idx = {skeleton.index(b): JOINT_NAMES.index(j) for j, b in bones.items()}
     if scale is None:
@@ -280,23 +279,36 @@ def retarget(motion: SmplMotion, body: BodyModel, skeleton: Skeleton, bones: dic
                 p = skeleton.parents[p]
             align[j] = align[p] if p >= 0 else np.eye(3)
 
-    t, n = motion.num_frames, len(skeleton.names)
     pelvis = skeleton.index(bones["pelvis"]) if "pelvis" in bones else -1
-    root_src = scale * (body.rest_joints(motion.betas)[0, 0] + motion.trans) @ w.T
+    root_src = scale * (rest[0, 0] + motion.trans) @ w.T
+    # R_p⁻¹ · R_j of every bone (its rest offset from its parent; R_j for a root).
+    offsets = np.array([skeleton.rest[j] if p < 0 else np.linalg.solve(skeleton.rest[p], skeleton.rest[j])
+                        for j, p in enumerate(skeleton.parents)])
+    rotations, locations = [], []
+    for s in range(0, motion.num_frames, _CHUNK):           # bounded memory on long takes
+        e = min(motion.num_frames, s + _CHUNK)
+        g_src = body.joint_transforms(rest, axis_angle_to_matrix(motion.poses[s:e]))[0]
+        basis = _bone_bases(skeleton, offsets, idx, align, w @ g_src @ w.T, root_src[s:e], pelvis)
+        rotations.append(matrix_to_quat(basis[..., :3, :3]))
+        locations.append(basis[..., :3, 3])
+    return Retargeted(names=list(skeleton.names), rotations=quat_continuous(np.concatenate(rotations), axis=0),
+                      locations=np.concatenate(locations), fps=motion.fps, scale=float(scale))
+
+
+def _bone_bases(skeleton, offsets, idx, align, g_src, root, pelvis):
+    """Basis matrices B_j [T,N,4,4] for source global rotations ``g_src`` [T,24,3,3] (armature
+    space) and the pelvis bone's head positions ``root`` [T,3]; ``offsets`` R_p⁻¹·R_j [N,4,4]."""
+    t, n = g_src.shape[0], len(skeleton.names)
     posed = np.empty((t, n, 4, 4))                       # M_j, armature space
     basis = np.broadcast_to(np.eye(4), (t, n, 4, 4)).copy()
     for j in range(n):
         p = skeleton.parents[j]
         # C_j = M_p · R_p⁻¹ · R_j: where bone j sits before its own basis B_j.
-        c = skeleton.rest[j] if p < 0 else posed[:, p] @ (np.linalg.inv(skeleton.rest[p]) @ skeleton.rest[j])
-        c = np.broadcast_to(c, (t, 4, 4))
+        c = np.broadcast_to(offsets[j], (t, 4, 4)) if p < 0 else posed[:, p] @ offsets[j]
         if j in idx:
-            target = g_src[:, idx[j]] @ align[j].T @ skeleton.rest[j, :3, :3]
+            target = g_src[:, idx[j]] @ (align[j].T @ skeleton.rest[j, :3, :3])
             basis[:, j, :3, :3] = np.swapaxes(c[:, :3, :3], 1, 2) @ target
         if j == pelvis:
-            basis[:, j, :3, 3] = np.einsum("tba,tb->ta", c[:, :3, :3], root_src - c[:, :3, 3])
+            basis[:, j, :3, 3] = np.einsum("tba,tb->ta", c[:, :3, :3], root - c[:, :3, 3])
         posed[:, j] = c @ basis[:, j]
-
-    quats = quat_continuous(matrix_to_quat(basis[..., :3, :3]), axis=0)
-    return Retargeted(names=list(skeleton.names), rotations=quats, locations=basis[..., :3, 3].copy(),
-                      fps=motion.fps, scale=float(scale))
+    return basis

@@ -309,3 +309,15 @@ def test_mapping_against_hierarchy_is_rejected(body):
         retarget(random_motion(), body, skel, mapping, frame=Y_UP_TO_Z_UP)
     with pytest.raises(RbmError, match="not in the armature"):
         retarget(random_motion(), body, skel, {"pelvis": "nope"})
+
+
+def test_long_takes_are_posed_in_chunks_with_the_same_result(body, monkeypatch):
+    import rbm_addon.retarget as rt
+    skel = mixamo_like(target_joints(PROPORTIONS["mixamo"], 100.0, 45.0))
+    mapping = load_mapping("mixamo").resolve(skel.names)
+    motion = random_motion(frames=11)
+    whole = retarget(motion, body, skel, mapping, frame=Y_UP_TO_Z_UP)
+    monkeypatch.setattr(rt, "_CHUNK", 3)
+    chunked = retarget(motion, body, skel, mapping, frame=Y_UP_TO_Z_UP)
+    np.testing.assert_allclose(chunked.rotations, whole.rotations, atol=1e-12)
+    np.testing.assert_allclose(chunked.locations, whole.locations, atol=1e-12)
