@@ -140,6 +140,10 @@ class RBM_OT_retarget(bpy.types.Operator):
             return {'CANCELLED'}
         self.report({'INFO'}, f"Retargeted {source.name} onto {target.name}: {len(bones)} bones, "
                     f"translation scale {scale:.3g}")
+        driven = [b for b in bones.values() if any(not c.mute for c in target.pose.bones[b].constraints)]
+        if driven:
+            self.report({'WARNING'}, f"{len(driven)} mapped bones have constraints that override their keys "
+                        f"(e.g. {driven[:3]}); mute those constraints or map the bones that drive them")
         return {'FINISHED'}
 
 
