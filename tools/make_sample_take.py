@@ -38,7 +38,7 @@ from rbm_addon.synthesis import synthesize  # noqa: E402
 from rbm_addon.tracks import MarkerTracks, SmplMotion  # noqa: E402
 from rbm_addon.writers import cluster_markers, write_c3d  # noqa: E402
 
-DEFAULT_CLIP = os.path.join(os.path.dirname(ROOT), "shared", "data", "motion", "cmu_bvh_mb", "08", "08_04.bvh.gz")
+DEFAULT_CLIP = os.path.join(os.path.dirname(ROOT), "shared", "data", "motion", "cmu_bvh_mb", "06", "06_01.bvh.gz")
 FPS = 60.0
 TPOSE_S, BLEND_S = 1.0, 0.5
 MAX_DEG, MAX_M = 15.0, 0.02

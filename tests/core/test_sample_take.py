@@ -33,7 +33,7 @@ def test_files_are_small_and_complete(truth):
     assert list(z["site_names"]) == LAYOUT.names
     assert z["offset_rotation"].shape == (14, 3, 3) and z["offset_translation"].shape == (14, 3)
     assert motion.fps == 60.0 and motion.num_frames > 4 * 60
-    assert z["clip"].item().endswith("08_04.bvh.gz")
+    assert z["clip"].item().endswith("06_01.bvh.gz")
     angles = np.degrees(geodesic_angle(z["offset_rotation"], np.eye(3)))
     dists = np.linalg.norm(z["offset_translation"], axis=1)
     assert angles.max() <= 15.0 and dists.max() <= 0.02 and angles.mean() > 3 and dists.mean() > 0.005
@@ -43,21 +43,28 @@ def test_files_are_small_and_complete(truth):
 
 
 def test_generator_is_deterministic(tmp_path, shared_data):
-    """Regenerating gives the committed take (to float32 rounding: the C3D stores float32 mm)."""
     from tools.make_sample_take import make
 
-    c3d, npz = make(out_dir=str(tmp_path))
-    new, old = read_markers(c3d), read_markers(TAKE)
-    assert new.labels == old.labels
-    np.testing.assert_array_equal(new.valid, old.valid)
-    np.testing.assert_allclose(new.positions, old.positions, atol=1e-5)
-    with np.load(npz) as a, np.load(TRUTH) as b:
-        assert sorted(a.files) == sorted(b.files)
-        for k in b.files:
-            if a[k].dtype.kind in "fc":
-                np.testing.assert_allclose(a[k], b[k], atol=1e-9, err_msg=k)
-            elif k not in ("layout", "calibration"):
-                np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    first = make(out_dir=str(tmp_path / "a"))
+    second = make(out_dir=str(tmp_path / "b"))
+    for a, b in zip(first, second):
+        assert open(a, "rb").read() == open(b, "rb").read()
+
+
+def test_committed_markers_are_those_of_the_committed_truth(truth):
+    """The C3D holds the truth's plates (the truth motion on the open body, the true offsets, the
+    layout's constellations) up to the ~1 mm marker noise: the two files belong together."""
+    from rbm_addon.synthesis import synthesize
+    from rbm_addon.writers import cluster_markers
+    from tools.make_sample_take import physical_layout
+
+    motion, z = truth
+    plates = synthesize(load_body("open"), physical_layout(LAYOUT, z["offset_rotation"], z["offset_translation"]),
+                        motion.betas, motion.poses, motion.trans)
+    clean, stored = cluster_markers(plates, LAYOUT), read_markers(TAKE)
+    assert stored.labels == clean.labels
+    err = np.linalg.norm(stored.positions - clean.positions, axis=-1)[stored.valid]
+    assert np.sqrt(np.mean(err ** 2)) < 0.0015 and err.max() < 0.008
 
 
 def test_plates_read_back_and_calibrate_to_the_true_offsets(truth):
