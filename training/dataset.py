@@ -18,6 +18,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import shutil
 from dataclasses import dataclass
 
 import numpy as np
@@ -134,7 +135,7 @@ def build_cache(items, body, layout, aug: Augment, seed: int, directory: str, wi
             lengths.append(it.motion.num_frames)
             names.append(f"{it.name}#{k}")
         progress(f"dataset: copy {k + 1}/{aug.copies} of {len(items)} sequences synthesised")
-    tmp = folder + ".tmp"
+    tmp = f"{folder}.tmp{os.getpid()}"
     os.makedirs(tmp, exist_ok=True)
     for name, parts in arrays.items():
         np.save(os.path.join(tmp, name + ".npy"), np.concatenate(parts))
@@ -146,7 +147,10 @@ def build_cache(items, body, layout, aug: Augment, seed: int, directory: str, wi
                    "performers": sorted({it.performer for it in items}),
                    "sequences": len(items), "frames": int(sum(lengths)), "copies": aug.copies,
                    "augment": dataclasses.asdict(aug), "seed": seed}, fh)
-    os.replace(tmp, folder)
+    try:
+        os.replace(tmp, folder)
+    except OSError:  # another process finished the same cache first: keep its copy
+        shutil.rmtree(tmp, ignore_errors=True)
     return folder
 
 

@@ -2,7 +2,8 @@
 
 Options: ``--resume`` (continue ``last.pt`` of the run), ``--budget-minutes`` (total wall-clock
 training time, resumed runs included; overrides the config), ``--threads`` (torch intra-op
-threads), ``--max-steps``. The run folder ``.cache/runs/<name>/`` holds ``last.pt``, ``best.pt``
+threads), ``--max-steps``, ``--prepare`` (build the data caches only: run it once before
+starting several trainings on the same data at the same time). The run folder ``.cache/runs/<name>/`` holds ``last.pt``, ``best.pt``
 (lowest validation loss), ``history.json`` and the config. Adam with the paper's schedule
 (lr × 0.8 at every tenth of the budget; the paper decays every 100 of 1000 epochs).
 Validation windows come from the performers in ``training.motion.VALIDATION_PERFORMERS`` only.
@@ -227,7 +228,12 @@ def main(argv=None):
     ap.add_argument("--budget-minutes", type=float, help="total wall-clock budget (overrides the config)")
     ap.add_argument("--threads", type=int, help="torch.set_num_threads")
     ap.add_argument("--max-steps", type=int, help="stop after this many steps")
+    ap.add_argument("--prepare", action="store_true",
+                    help="only convert the motion and build the dataset caches, then exit")
     args = ap.parse_args(argv)
+    if args.prepare:
+        prepare_data(load_config(args.config))
+        return 0
     run(load_config(args.config), resume=args.resume, budget_minutes=args.budget_minutes,
         threads=args.threads, max_steps=args.max_steps)
     return 0
