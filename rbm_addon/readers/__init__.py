@@ -108,7 +108,8 @@ def read_tracks(path, *, clusters=None, **options) -> RigidBodyTracks:
     ``"prefix"``, ``"layout"`` (with ``layout=`` an RbmLayout or preset name), or a dict
     {RBM name: [marker labels]}. Options: ``up_axis`` (the file's vertical axis, overriding
     what the file says or the reader's default), ``layout``, ``rotation`` (Vicon: "helical" or an
-    Euler order such as "XYZ"), ``units`` (override: "mm", "m", ...), ``format`` (skip sniffing:
+    Euler order such as "XYZ"), ``units`` (Vicon and generic CSV: override the length unit, "mm",
+    "cm" or "m"; C3D uses POINT:UNITS, Motive its Length Units), ``format`` (skip sniffing:
     "c3d", "motive", "vicon", "qualisys", "generic").
     Any unreadable input raises :class:`RbmError`.
     """
@@ -117,7 +118,10 @@ def read_tracks(path, *, clusters=None, **options) -> RigidBodyTracks:
     if unknown:
         raise RbmInputError(f"read_tracks({path}): unknown options {sorted(unknown)}; "
                             f"known: {sorted(_OPTIONS)}")
-    data = _unwrap(_load_bytes(path), path)
+    try:
+        data = _unwrap(_load_bytes(path), path)
+    except MemoryError:
+        raise RbmInputError(f"{path}: not enough memory to decompress the file") from None
     fmt = options.get("format") or sniff(data)
     if not data:
         raise RbmInputError(f"{path}: the file is empty")

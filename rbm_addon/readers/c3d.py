@@ -183,9 +183,9 @@ class C3dFile:
             u16 = lambda f: int(f.flat[0]) % 65536 + (int(f.flat[1]) % 65536) * 65536
             n = u16(end_field) - u16(start_field) + 1
         elif h["last"] == 65535 or n <= 0:
-            frames = self.number("POINT:FRAMES")
-            if frames is not None and frames > 0:
-                n = int(frames) if frames >= 0 else int(frames) + 65536
+            frames = self.number("POINT:FRAMES")                   # int16 may hold up to 65535
+            if frames is not None and frames != 0:
+                n = int(frames) if frames > 0 else int(frames) + 65536
         return n
 
     def _points(self):

@@ -107,3 +107,30 @@ def test_sniff_by_content_not_extension(shared_data, tmp_path):
     with pytest.raises(RbmError, match="take.csv"):
         (tmp_path / "take.csv").write_bytes(b"hello, world\n1,2\n")
         read_tracks(tmp_path / "take.csv")
+
+
+def test_long_file_written_by_the_c3d_package(tmp_path):
+    """An independent writer's > 65535-frame file (TRIAL:ACTUAL_END_FIELD / LONG_FRAMES) reads
+    back whole."""
+    c3d = pytest.importorskip("c3d")
+    t_len = 65_600
+    pts = np.zeros((t_len, 1, 5), np.float32)
+    pts[:, 0, 0] = np.arange(t_len) % 1000
+    pts[:, 0, 2] = 500.0
+    pts[::7, 0, 3] = -1.0                                       # invalid samples
+    w = c3d.Writer(point_rate=200.0)
+    empty = np.zeros((0, 0), np.float32)
+    w.add_frames([(p, empty) for p in pts])
+    w.set_point_labels(["m"])
+    path = tmp_path / "long.c3d"
+    with warnings.catch_warnings(), open(path, "wb") as f:
+        warnings.simplefilter("ignore")
+        w.write(f)
+    _, _, mk = read_c3d(str(path))
+    assert mk.num_frames == t_len and mk.fps == 200.0
+    valid = pts[:, 0, 3] >= 0
+    valid &= (pts[:, 0, :3] != 0).any(-1)
+    assert np.array_equal(mk.valid[:, 0], valid)
+    np.testing.assert_allclose(mk.positions[valid, 0], np.stack(
+        [pts[valid, 0, 0], pts[valid, 0, 2], -pts[valid, 0, 1]], -1).astype(np.float64) * 1e-3,
+        atol=1e-12)
