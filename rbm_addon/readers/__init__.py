@@ -91,9 +91,11 @@ def read_markers(path: str, **options) -> MarkerTracks:
     try:
         with np.errstate(all="ignore"):
             if fmt == "c3d":
-                return c3d.read_c3d(path, data, up_axis=options.get("up_axis"))[2]
+                return c3d.read_c3d(path, data, up_axis=options.get("up_axis"),
+                                    units=options.get("units"))[2]
             if fmt == "motive":
-                return motive_csv.read_motive(data, path, up_axis=options.get("up_axis"))[1]
+                return motive_csv.read_motive(data, path, up_axis=options.get("up_axis"),
+                                              units=options.get("units"))[1]
     except _PARSE_ERRORS as e:
         raise RbmInputError(f"{path}: cannot be read as {fmt} ({type(e).__name__}: {e})") from None
     raise RbmInputError(f"{path}: markers can be read from C3D and Motive CSV files, this is "
@@ -108,8 +110,8 @@ def read_tracks(path, *, clusters=None, **options) -> RigidBodyTracks:
     ``"prefix"``, ``"layout"`` (with ``layout=`` an RbmLayout or preset name), or a dict
     {RBM name: [marker labels]}. Options: ``up_axis`` (the file's vertical axis, overriding
     what the file says or the reader's default), ``layout``, ``rotation`` (Vicon: "helical" or an
-    Euler order such as "XYZ"), ``units`` (Vicon and generic CSV: override the length unit, "mm",
-    "cm" or "m"; C3D uses POINT:UNITS, Motive its Length Units), ``format`` (skip sniffing:
+    Euler order such as "XYZ"), ``units`` (override the length unit the file states or the
+    reader assumes: "m", "cm", "mm", "in"), ``format`` (skip sniffing:
     "c3d", "motive", "vicon", "qualisys", "generic").
     Any unreadable input raises :class:`RbmError`.
     """
@@ -139,13 +141,13 @@ def _read(fmt, data, path, clusters, options) -> RigidBodyTracks:
     up, units = options.get("up_axis"), options.get("units")
     layout = options.get("layout")
     if fmt == "c3d":
-        _, bodies, markers = c3d.read_c3d(path, data, up_axis=up)
+        _, bodies, markers = c3d.read_c3d(path, data, up_axis=up, units=units)
     elif fmt == "motive":
-        bodies, markers = motive_csv.read_motive(data, path, up_axis=up)
+        bodies, markers = motive_csv.read_motive(data, path, up_axis=up, units=units)
     elif fmt == "vicon":
         return vicon_csv.read_vicon(data, path, up_axis=up, rotation=options.get("rotation"), units=units)
     elif fmt == "qualisys":
-        return qualisys_tsv.read_qualisys(data, path, up_axis=up)
+        return qualisys_tsv.read_qualisys(data, path, up_axis=up, units=units)
     elif fmt == "generic":
         return generic_csv.read_generic(data, path, up_axis=up, units=units)
     else:

@@ -22,11 +22,10 @@ import numpy as np
 from ..errors import RbmInputError
 from ..tracks import MarkerTracks, RigidBodyTracks, up_axis_matrix
 from ..rotations import matrix_to_quat
+from . import units as _units
 
 BLOCK = 512
 _PROC = {84: "intel", 85: "dec", 86: "mips"}
-_UNITS = {"mm": 1e-3, "millimeters": 1e-3, "cm": 1e-2, "m": 1.0, "meters": 1.0, "metres": 1.0,
-          "mete": 1.0, "in": 0.0254, "inch": 0.0254, "dm": 0.1}
 DEFAULT_UP = "Z"  # when POINT:Y_SCREEN is absent: most C3D writers (Vicon, Qualisys, Motion Analysis) are Z up
 # POINT sub-lists of computed quantities (Vicon model outputs), never markers.
 _MODEL_OUTPUTS = ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS")
@@ -290,12 +289,16 @@ class C3dFile:
         self.rotation_labels = labels + [f"R{i + 1:03d}" for i in range(len(labels), used)]
 
     # --- frame and units ---------------------------------------------------------------------
-    def unit_scale(self) -> tuple:
-        """(metres per file unit, units string as found or 'mm (assumed)')."""
-        units = self.strings("POINT:UNITS")
-        u = units[0].strip().lower() if units and units[0].strip() else ""
-        if u in _UNITS:
-            return _UNITS[u], u
+    def unit_scale(self, units=None) -> tuple:
+        """(metres per file unit, units string): the ``units`` override, else POINT:UNITS,
+        else millimetres (assumed)."""
+        k = _units.override(units, self.source)
+        if k is not None:
+            return k, f"{units} (option)"
+        found = self.strings("POINT:UNITS")
+        u = found[0].strip().lower() if found and found[0].strip() else ""
+        if _units.known(u) is not None:
+            return _units.known(u), u
         return 1e-3, "mm (assumed)"
 
     def axes(self, up_axis=None) -> tuple:
@@ -331,13 +334,13 @@ def _metadata(c: C3dFile, up: str, how: str, units: str) -> dict:
             "warnings": list(c.warnings)}
 
 
-def c3d_markers(c: C3dFile, up_axis=None) -> MarkerTracks:
+def c3d_markers(c: C3dFile, up_axis=None, units=None) -> MarkerTracks:
     """The labelled markers of a parsed C3D file, in metres and the core frame.
 
     Points listed in POINT:ANGLES / FORCES / MOMENTS / POWERS / SCALARS / REACTIONS (model
     outputs, not markers) are left out.
     """
-    k, units = c.unit_scale()
+    k, units = c.unit_scale(units)
     up, right, how = c.axes(up_axis)
     conv = up_axis_matrix(up, right, c.source)
     outputs = set()
@@ -350,12 +353,12 @@ def c3d_markers(c: C3dFile, up_axis=None) -> MarkerTracks:
     return MarkerTracks([c.labels[i] for i in keep], c.rate, pos, c.point_valid[:, keep], meta)
 
 
-def c3d_rotations(c: C3dFile, up_axis=None) -> RigidBodyTracks:
+def c3d_rotations(c: C3dFile, up_axis=None, units=None) -> RigidBodyTracks:
     """The ROTATION group's 6-DoF bodies as tracks (translation in POINT:UNITS, core frame).
 
     A pose is invalid when its reliability is negative or its matrix is not finite/orthonormal.
     """
-    k, units = c.unit_scale()
+    k, units = c.unit_scale(units)
     up, right, how = c.axes(up_axis)
     conv = up_axis_matrix(up, right, c.source)
     m = c.rotations
@@ -384,12 +387,12 @@ def _unique(names: list, source: str) -> list:
     return out
 
 
-def read_c3d(path: str, data: bytes | None = None, *, up_axis=None):
+def read_c3d(path: str, data: bytes | None = None, *, up_axis=None, units=None):
     """Parse a C3D file: returns (C3dFile, RigidBodyTracks from a ROTATION group or None,
     MarkerTracks)."""
     c = load_c3d(path, data)
-    bodies = c3d_rotations(c, up_axis) if c.rotations is not None else None
-    markers = c3d_markers(c, up_axis)
+    bodies = c3d_rotations(c, up_axis, units) if c.rotations is not None else None
+    markers = c3d_markers(c, up_axis, units)
     markers.labels = _unique(markers.labels, c.source)
     return c, bodies, markers
 

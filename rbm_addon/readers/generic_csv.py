@@ -26,9 +26,9 @@ import numpy as np
 from ..errors import RbmInputError
 from ..rotations import quat_normalize
 from ..tracks import RigidBodyTracks, convert_up_axis
+from . import units as _units
 
 COLUMNS = ["frame", "time", "name", "x", "y", "z", "qw", "qx", "qy", "qz"]
-_UNITS = {"m": 1.0, "mm": 1e-3, "cm": 1e-2}
 
 
 def looks_generic(text: str) -> bool:
@@ -108,7 +108,7 @@ def read_generic(data: bytes, source: str, up_axis=None, units=None) -> RigidBod
         raise RbmInputError(f"{source}: a rigid body appears twice in the same frame; each "
                             f"(frame, name) pair must be unique")
     fps = _fps(meta_kv, frames, times, source)
-    scale = _scale(units or meta_kv.get("units", "m"), source)
+    scale = _units.override(units or meta_kv.get("units", "m"), source)
     n_b = len(names)
     pos = np.zeros((t_len, n_b, 3))
     quat = np.tile([1.0, 0, 0, 0], (t_len, n_b, 1))
@@ -146,10 +146,3 @@ def _fps(meta_kv: dict, frames, times, source: str) -> float:
         if np.isfinite(dt) and dt > 0:
             return float(1.0 / dt)
     raise RbmInputError(f"{source}: no frame rate: add a '# fps=<rate>' line or a time column")
-
-
-def _scale(units: str, source: str) -> float:
-    u = str(units).strip().lower()
-    if u not in _UNITS:
-        raise RbmInputError(f"{source}: units {units!r} unknown; use one of {sorted(_UNITS)}")
-    return _UNITS[u]

@@ -16,9 +16,8 @@ import numpy as np
 from ..errors import RbmInputError
 from ..rotations import euler_to_matrix, matrix_to_quat, quat_normalize
 from ..tracks import MarkerTracks, RigidBodyTracks, convert_up_axis
+from . import units as _units
 
-_UNITS = {"meters": 1.0, "metres": 1.0, "millimeters": 1e-3, "millimetres": 1e-3,
-          "centimeters": 1e-2, "centimetres": 1e-2}
 _BODY_TYPES = ("rigid body", "bone")
 DEFAULT_UP = "Y"
 
@@ -42,7 +41,7 @@ def _cells_to_array(lines: list, ncols: int, source: str, first_line: int) -> np
     return out
 
 
-def read_motive(data: bytes, source: str, up_axis=None):
+def read_motive(data: bytes, source: str, up_axis=None, units=None):
     """Parse a Motive CSV: returns (RigidBodyTracks of its rigid bodies or None, MarkerTracks of
     its labelled markers), both in metres and the core frame (Y up)."""
     lines = data.decode("utf-8-sig", errors="replace").splitlines()
@@ -60,9 +59,13 @@ def read_motive(data: bytes, source: str, up_axis=None):
     types, names, comps = pad(types), pad(names), pad(comps)
     rate = _number(info.get("Export Frame Rate") or info.get("Capture Frame Rate"), source, "frame rate")
     unit_txt = info.get("Length Units", "")
-    scale = _UNITS.get(unit_txt.strip().lower())
-    units = unit_txt.strip().lower() if scale else "meters (assumed)"
-    scale = scale or 1.0
+    scale = _units.override(units, source)
+    if scale is not None:
+        units = f"{units} (option)"
+    else:
+        scale = _units.known(unit_txt)
+        units = unit_txt.strip().lower() if scale else "meters (assumed)"
+        scale = scale or 1.0
     rot_type = info.get("Rotation Type", "Quaternion").strip()
     body_lines = [l for l in lines[axis_at + 1:] if l.strip()]
     if not body_lines:

@@ -15,12 +15,13 @@ import numpy as np
 from ..errors import RbmInputError
 from ..rotations import euler_to_matrix, matrix_to_quat
 from ..tracks import RigidBodyTracks, convert_up_axis
+from . import units as _units
 
 DEFAULT_UP = "Z"
 _BLOCK = ["X", "Y", "Z", "ROLL", "PITCH", "YAW", "RESIDUAL"] + [f"ROT[{i}]" for i in range(9)]
 
 
-def read_qualisys(data: bytes, source: str, up_axis=None) -> RigidBodyTracks:
+def read_qualisys(data: bytes, source: str, up_axis=None, units=None) -> RigidBodyTracks:
     """Parse a QTM 6DOF TSV (see the module docstring)."""
     lines = data.decode("utf-8-sig", errors="replace").splitlines()
     info, col_at = {}, None
@@ -65,6 +66,7 @@ def read_qualisys(data: bytes, source: str, up_axis=None) -> RigidBodyTracks:
                 except ValueError:
                     raise RbmInputError(f"{source}: line {col_at + k + 2}: column {j + 1} holds "
                                         f"{c[:20]!r}, not a number") from None
+    scale = _units.override(units, source) or 1e-3                # QTM exports millimetres
     pos, quat, valid, res, layout = [], [], [], [], None
     for j in starts:
         blk = vals[:, j:j + 16]
@@ -78,12 +80,13 @@ def read_qualisys(data: bytes, source: str, up_axis=None) -> RigidBodyTracks:
             ortho = np.abs(rot @ np.swapaxes(rot, 1, 2) - np.eye(3)).max((1, 2)) < 1e-2
         ok &= ortho & (np.linalg.det(rot) > 0)
         rot = np.where(ok[:, None, None], rot, np.eye(3))
-        pos.append(np.where(ok[:, None], np.nan_to_num(blk[:, :3]) * 1e-3, 0.0))
+        pos.append(np.where(ok[:, None], np.nan_to_num(blk[:, :3]) * scale, 0.0))
         quat.append(matrix_to_quat(rot))
         valid.append(ok)
-        res.append(np.where(ok, np.nan_to_num(blk[:, 6]) * 1e-3, 0.0))
+        res.append(np.where(ok, np.nan_to_num(blk[:, 6]) * scale, 0.0))
     up = up_axis or DEFAULT_UP
-    meta = {"source": source, "format": "qualisys tsv (6D)", "system": "Qualisys QTM", "units": "mm",
+    meta = {"source": source, "format": "qualisys tsv (6D)", "system": "Qualisys QTM",
+            "units": f"{units} (option)" if units else "mm (QTM)",
             "rotation_matrix": layout, "up_axis_source": f"{up} ({'option' if up_axis else 'QTM default'})",
             "up_axis": "Y", "frame_range": (int(np.nan_to_num(vals[0, 0])), int(np.nan_to_num(vals[-1, 0])))}
     tracks = RigidBodyTracks(names, rate, np.stack(pos, 1), np.stack(quat, 1), np.stack(valid, 1),

@@ -22,10 +22,10 @@ import numpy as np
 from ..errors import RbmInputError
 from ..rotations import axis_angle_to_quat, euler_to_matrix, matrix_to_quat, quat_normalize
 from ..tracks import RigidBodyTracks, convert_up_axis
+from . import units as _units
 
 SECTIONS = ("Objects", "Segments")
 DEFAULT_UP = "Z"
-_LEN = {"mm": 1e-3, "m": 1.0, "cm": 1e-2}
 _ANG = {"deg": np.pi / 180, "rad": 1.0, "": np.pi / 180}
 
 
@@ -87,12 +87,11 @@ def read_vicon(data: bytes, source: str, up_axis=None, rotation=None, units=None
         if None in tk or None in rk:
             raise RbmInputError(f"{source}: object {name!r} lacks TX,TY,TZ or RX,RY,RZ columns")
         lu = units or unit_row[tk[0]] or "mm"
-        if lu not in _LEN:
-            raise RbmInputError(f"{source}: object {name!r}: length unit {lu!r} unknown (mm, cm, m)")
+        scale = _units.override(lu, f"{source}: object {name!r}")
         au = unit_row[rk[0]]
         if au not in _ANG:
             raise RbmInputError(f"{source}: object {name!r}: angle unit {au!r} unknown (deg, rad)")
-        p = vals[:, tk] * _LEN[lu]
+        p = vals[:, tk] * scale
         r = vals[:, rk]
         if "RW" in c:
             r = np.concatenate([vals[:, [c["RW"]]], r], 1)

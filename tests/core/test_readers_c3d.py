@@ -59,6 +59,10 @@ def test_units_and_axes_honoured(shared_data):
     assert 0.1 < np.abs(mk.positions[mk.valid]).max() < 20                   # metres, not mm
     _, _, alt = read_c3d(m, up_axis="Y")
     assert alt.metadata["up_axis_source"] == "Y (option)"
+    _, _, as_mm = read_c3d(m, units="mm")                                    # override the file
+    np.testing.assert_allclose(as_mm.positions, mk.positions * 1e-3)
+    with pytest.raises(RbmError, match="furlong"):
+        read_c3d(m, units="furlong")
 
 
 def test_theia_rotation_group_is_21_bodies(shared_data):
