@@ -2,9 +2,10 @@
 
 Blender 4.4+ (and 5.x, which removed ``Action.fcurves``) store keys in layered actions:
 slot -> layer -> keyframe strip -> channelbag -> F-curves. Blender 4.2-4.3 keep F-curves on the
-action itself. Channelbag F-curves take a group name only from 5.0 on (4.4-4.5 leave them
-ungrouped; groups only affect how editors list channels). Keys are linear: a dense mocap take needs no Bézier handles, and a gap (invalid
-samples, left unkeyed) is bridged linearly.
+action itself. Channelbag ``fcurves.new`` takes a group name only from 5.0 on; on 4.4-4.5 the
+group is made with ``channelbag.groups.new`` and set on the F-curve (groups only affect how
+editors list channels). Keys are linear: a dense mocap take needs no Bézier handles, and a gap
+(invalid samples, left unkeyed) is bridged linearly.
 """
 import bpy
 import numpy as np
@@ -35,7 +36,24 @@ def _fcurve(channels, data_path, index, group):
         return channels.fcurves.new(data_path, index=index, action_group=group)
     if _GROUP_NAME_ARGUMENT:
         return channels.fcurves.new(data_path, index=index, group_name=group)
-    return channels.fcurves.new(data_path, index=index)
+    fc = channels.fcurves.new(data_path, index=index)
+    fc.group = channels.groups.get(group) or channels.groups.new(group)
+    return fc
+
+
+def object_fcurves(obj):
+    """{(data_path, index): F-curve} of ``obj``'s action (its slot's channelbag, or the
+    action's own F-curves on 4.2-4.3); empty when it has none."""
+    anim = obj.animation_data
+    if anim is None or anim.action is None:
+        return {}
+    if LAYERED_ACTIONS:
+        from bpy_extras.anim_utils import action_get_channelbag_for_slot
+        bag = action_get_channelbag_for_slot(anim.action, anim.action_slot)
+        curves = [] if bag is None else bag.fcurves
+    else:
+        curves = anim.action.fcurves
+    return {(fc.data_path, fc.array_index): fc for fc in curves}
 
 
 def key_channels(channels, data_path, frames, values, group):

@@ -67,20 +67,6 @@ def find_body(context, name=""):
                         "with Add RBM Body")
 
 
-def _fcurves(obj):
-    """{(data_path, index): F-curve} of ``obj``'s action (layered or legacy)."""
-    anim = obj.animation_data
-    if anim is None or anim.action is None:
-        return {}
-    if _keys.LAYERED_ACTIONS:
-        from bpy_extras.anim_utils import action_get_channelbag_for_slot
-        bag = action_get_channelbag_for_slot(anim.action, anim.action_slot)
-        curves = [] if bag is None else bag.fcurves
-    else:
-        curves = anim.action.fcurves
-    return {(fc.data_path, fc.array_index): fc for fc in curves}
-
-
 def _keys_of(fc):
     co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)   # the property's own type: fast path
     fc.keyframe_points.foreach_get("co", co)
@@ -97,7 +83,7 @@ def read_take(take, scene) -> RigidBodyTracks:
         raise RbmInputError(f"take {take.name!r}: no rigid-body Empties left in the collection; import it again")
     per_body = []
     for obj in empties:
-        curves = _fcurves(obj)
+        curves = _keys.object_fcurves(obj)
         channels = [("location", i) for i in range(3)] + [("rotation_quaternion", i) for i in range(4)]
         if any(c not in curves for c in channels):
             raise RbmInputError(f"take {take.name!r}: Empty {obj.name!r} lost its location/quaternion "
@@ -177,7 +163,7 @@ def read_motion(arm_obj):
     action = arm_obj.animation_data.action if arm_obj.animation_data else None
     if action is None or "rbm_fps" not in action:
         raise RbmInputError(f"{arm_obj.name}: no solved motion on this armature; run Solve first")
-    curves = _fcurves(arm_obj)
+    curves = _keys.object_fcurves(arm_obj)
     quats, frames = [], None
     for name in JOINT_NAMES:
         path = f'pose.bones["{bpy.utils.escape_identifier(name)}"].rotation_quaternion'

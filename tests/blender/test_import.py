@@ -26,10 +26,13 @@ def data_state():
         "range": (bpy.context.scene.frame_start, bpy.context.scene.frame_end)}
 
 
+def fcurves(obj):
+    """{(data_path, index): F-curve} of ``obj``'s action, in this Blender's storage."""
+    return importlib.import_module(MODULE + ".operators._keys").object_fcurves(obj)
+
+
 def key_count(obj):
-    action = obj.animation_data.action
-    bag = action.layers[0].strips[0].channelbag(obj.animation_data.action_slot)
-    return {(fc.data_path, fc.array_index): len(fc.keyframe_points) for fc in bag.fcurves}
+    return {key: len(fc.keyframe_points) for key, fc in fcurves(obj).items()}
 
 
 def test_import_keys_equal_core_tracks(extension, empty_scene, shared_data):
@@ -75,8 +78,7 @@ def test_takes_keep_the_scene_rate_when_asked_and_map_time_to_frames(extension, 
     assert sorted(vicon) == ["Daphnee", "boite"]
     # 100 Hz take on a 24 fps scene: the last sample sits at 1 + 579 * 0.24.
     obj = bpy.data.collections["Vicon"].objects[0]
-    bag = obj.animation_data.action.layers[0].strips[0].channelbag(obj.animation_data.action_slot)
-    assert abs(bag.fcurves[0].keyframe_points[-1].co[0] - (1 + 579 * 0.24)) < 1e-4
+    assert abs(fcurves(obj)[("location", 0)].keyframe_points[-1].co[0] - (1 + 579 * 0.24)) < 1e-4
 
 
 def test_multiple_files_in_one_directory(extension, empty_scene, tmp_path, shared_data):

@@ -24,13 +24,21 @@ def scene_mod(extension):
     return importlib.import_module(MODULE + ".operators._scene")
 
 
-def fcurve_points(action, obj):
-    """{(data_path, index): co [K,2]} of the action bound to ``obj`` (either API)."""
-    if hasattr(action, "layers"):
+def channels(action, obj):
+    """Where this Blender keeps the F-curves and groups: 4.4+ the bound slot's channelbag in the
+    action's one layer and keyframe strip, 4.2-4.3 the action itself (no layers)."""
+    if bpy.app.version >= (4, 4, 0):
         slot = obj.animation_data.action_slot
-        fcurves = action.layers[0].strips[0].channelbag(slot).fcurves
-    else:
-        fcurves = action.fcurves
+        assert slot.identifier == "OB" + obj.name and list(action.slots) == [slot]
+        assert len(action.layers) == 1 and [s.type for s in action.layers[0].strips] == ['KEYFRAME']
+        return action.layers[0].strips[0].channelbag(slot)
+    assert not hasattr(action, "layers") and obj.animation_data.action == action
+    return action
+
+
+def fcurve_points(action, obj):
+    """{(data_path, index): co [K,2]} of the action bound to ``obj``."""
+    fcurves = channels(action, obj).fcurves
     out = {}
     for fc in fcurves:
         co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
@@ -51,6 +59,7 @@ def test_object_keys_read_back_and_skip_invalid(keys, empty_scene):
 
     points = fcurve_points(action, obj)
     assert len(points) == 7
+    assert [len(g.channels) for g in channels(action, obj).groups if g.name == "Object Transforms"] == [7]
     for i in range(3):
         np.testing.assert_array_equal(points[("location", i)][:, 0], frames[valid].astype(np.float32))
         np.testing.assert_allclose(points[("location", i)][:, 1], loc[valid, i], atol=1e-6)
@@ -85,9 +94,13 @@ def test_pose_bone_keys_24_bones_10k_frames(keys, scene_mod, empty_scene):
 
     points = fcurve_points(action, obj)
     assert len(points) == 24 * 4 + 3
-    if bpy.app.version >= (5, 0, 0):  # channels listed per bone in the editors
-        bag = action.layers[0].strips[0].channelbag(obj.animation_data.action_slot)
-        assert [g.name for g in bag.groups] == list(JOINT_NAMES)
+    groups = channels(action, obj).groups  # channels listed per bone in the editors, every version
+    assert [g.name for g in groups] == list(JOINT_NAMES)
+    for g in groups:
+        bone = f'pose.bones["{g.name}"]'
+        expect = [(bone + ".location", i) for i in range(3)] if g.name == "pelvis" else []
+        expect += [(bone + ".rotation_quaternion", i) for i in range(4)]
+        assert [(fc.data_path, fc.array_index) for fc in g.channels] == expect
     np.testing.assert_allclose(points[('pose.bones["pelvis"].location', 2)][:, 1], root[:, 2], atol=1e-6)
     np.testing.assert_allclose(points[('pose.bones["left_wrist"].rotation_quaternion', 3)][:, 1],
                                quats[:, 20, 3], atol=1e-6)
