@@ -115,7 +115,8 @@ def kabsch(ref, x, w):
 def kabsch_quat(ref, x, w):
     """As :func:`kabsch`, returning (q [T,4] unit quaternions (w,x,y,z), R, t, residual, ok).
 
-    Work is arranged as GEMMs and elementwise operations over frames (no batched small matmuls).
+    Work is arranged as GEMMs and elementwise operations over frames (no batched small matmuls);
+    the residual comes from the covariances, not from re-posing every marker.
     """
     ref = np.asarray(ref, dtype=np.float64)
     x = np.asarray(x, dtype=np.float64)
@@ -126,19 +127,22 @@ def kabsch_quat(ref, x, w):
     ws = np.where(ok, w.sum(-1), 1.0)
     wx = x * w[..., None]                                          # hidden markers weigh 0
     ca = (w @ ref) / ws[:, None]                                   # [T,3] weighted centroids
-    cb = wx.sum(1) / ws[:, None]
-    # s[j, i] = sum_m w ref_mi x_mj - W ca_i cb_j, as one GEMM
-    s = (wx.transpose(2, 0, 1).reshape(3 * t_len, m) @ ref).reshape(3, t_len, 3).transpose(2, 0, 1)
-    s = s - ws * ca.T[:, None, :] * cb.T[None, :, :]               # [3(i),3(j),T]
-    ga = w @ (ref * ref).sum(-1) - ws * (ca * ca).sum(-1)
-    gb = (wx * x).sum((1, 2)) - ws * (cb * cb).sum(-1)
-    q, _ = _horn_quaternion(np.ascontiguousarray(s), 0.5 * (ga + gb), ok)
+    cb = sum(wx[:, j] for j in range(m)) / ws[:, None]
+    xc = x - cb[:, None]                                           # centred first: no cancellation
+    wxc = xc * w[..., None]
+    # s[i, j] = sum_m w (ref_mi - ca_i) xc_mj = sum_m w ref_mi xc_mj (sum w xc = 0): one GEMM
+    s = (wxc.transpose(2, 0, 1).reshape(3 * t_len, m) @ ref).reshape(3, t_len, 3).transpose(2, 0, 1)
+    ga = w @ (ref * ref).sum(-1) - ws * (ca * ca).sum(-1)          # sum w |a - ca|^2
+    gb = np.einsum("tmk,tmk->t", wxc, xc)                          # sum w |x - cb|^2
+    s = np.ascontiguousarray(s)
+    q, _ = _horn_quaternion(s, 0.5 * (ga + gb), ok)
     q = np.where(ok[:, None], q, [1.0, 0.0, 0.0, 0.0])
     r = quat_to_matrix(q)
     t = np.where(ok[:, None], cb - np.einsum("tij,tj->ti", r, ca), 0.0)
-    fit = (r.reshape(t_len * 3, 3) @ ref.T).reshape(t_len, 3, m).transpose(0, 2, 1)  # one GEMM
-    misfit = fit + t[:, None] - x                                  # explicit: no cancellation
-    res = np.sqrt(((misfit * misfit).sum(-1) * w).sum(-1) / ws)
+    # misfit sum w |R a + t - x|^2 = ga + gb - 2 sum w (R a).b, with (R a).b = sum_ij R_ji a_i b_j;
+    # its rounding floor is ~1e-9 m for plates of a few cm, far below any marker noise
+    fitted = np.einsum("tji,ijt->t", r, s)
+    res = np.sqrt(np.maximum(ga + gb - 2.0 * fitted, 0.0) / ws)
     return q, r, t, np.where(ok, res, 0.0), ok
 
 

@@ -30,7 +30,7 @@ def test_kabsch_recovers_exact_poses_and_handles_occlusion():
     good = ok
     assert geodesic_angle(rr[good], r[good]).max() < 1e-9
     np.testing.assert_allclose(tt[good], t[good], atol=1e-12)
-    assert res[good].max() < 1e-12
+    assert res[good].max() < 1e-8                  # the covariance form's floor: nanometres
     np.testing.assert_allclose(rr[5], np.eye(3))
     assert res[5] == 0
 
@@ -96,7 +96,7 @@ def test_solve_with_explicit_map_and_with_layout_geometry():
         np.testing.assert_allclose(out.positions[:, i], t, atol=1e-12)       # layout origin
     mp = {"forearm": ["l_forearm_1", "l_forearm_2", "l_forearm_3"]}
     out2 = solve_clusters(mk, mp)
-    assert out2.names == ["forearm"] and out2.valid.all() and out2.residuals.max() < 1e-9
+    assert out2.names == ["forearm"] and out2.valid.all() and out2.residuals.max() < 1e-8
     with pytest.raises(RbmInputError, match="nope"):
         solve_clusters(mk, {"x": ["l_forearm_1", "l_forearm_2", "nope"]})
     with pytest.raises(RbmInputError, match="at least 3"):
