@@ -1,4 +1,5 @@
-"""The records passed along the flow (DESIGN.md): rigid-body tracks and SMPL motion.
+"""The records passed along the flow (DESIGN.md): rigid-body tracks, marker tracks, SMPL motion,
+and the operations on tracks: resample (slerp), fill_gaps, trim, convert_up_axis.
 
 Arrays are time-major; units are metres and seconds; quaternions are (w, x, y, z).
 """

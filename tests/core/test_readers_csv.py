@@ -126,3 +126,22 @@ def test_generic_csv_errors_name_file_and_line(tmp_path):
     assert tr.fps == pytest.approx(100) and list(tr.valid[:, 0]) == [True, False, True]
     np.testing.assert_allclose(tr.positions[0, 0], [0.001, 0.003, -0.002])
     np.testing.assert_allclose(np.linalg.norm(tr.quaternions, axis=-1), 1)
+
+
+def test_motive_euler_rotation_type_and_millimetres(tmp_path):
+    head = ("Format Version,1.23,Take Name,t,Capture Frame Rate,100.000000,Export Frame Rate,100.000000,"
+            "Rotation Type,XYZ,Length Units,Millimeters,Coordinate Space,Global\n\n")
+    rows = [",Type,Rigid Body,Rigid Body,Rigid Body,Rigid Body,Rigid Body,Rigid Body",
+            ",Name,plate,plate,plate,plate,plate,plate",
+            ",ID,1,1,1,1,1,1",
+            ",,Rotation,Rotation,Rotation,Position,Position,Position",
+            "Frame,Time (Seconds),X,Y,Z,X,Y,Z",
+            "0,0.000000,10.0,20.0,30.0,100.0,200.0,300.0",
+            "1,0.010000,,,,,,"]
+    p = tmp_path / "euler.csv"
+    p.write_text(head + "\n".join(rows) + "\n")
+    tr = read_tracks(p)
+    assert tr.names == ["plate"] and tr.fps == 100 and list(tr.valid[:, 0]) == [True, False]
+    np.testing.assert_allclose(tr.positions[0, 0], [0.1, 0.2, 0.3])               # mm -> m, Y up kept
+    want = euler_to_matrix(np.deg2rad([10.0, 20.0, 30.0]), "XYZ")
+    np.testing.assert_allclose(quat_to_matrix(tr.quaternions[0, 0]), want, atol=1e-12)
