@@ -29,19 +29,6 @@ def site_empties(mesh_obj):
     return {c["rbm_site"]: c for c in mesh_obj.children if "rbm_site" in c}
 
 
-def evaluated_vertices(context, mesh_obj):
-    """World positions [V,3] of the evaluated (posed, shaped) mesh."""
-    evaluated = mesh_obj.evaluated_get(context.evaluated_depsgraph_get())
-    mesh = evaluated.to_mesh()
-    try:
-        co = np.empty(3 * len(mesh.vertices), dtype=np.float32)
-        mesh.vertices.foreach_get("co", co)
-    finally:
-        evaluated.to_mesh_clear()
-    world = np.array(mesh_obj.matrix_world)
-    return co.reshape(-1, 3) @ world[:3, :3].T + world[:3, 3]
-
-
 class Placement:
     """One placement session on an RBM body: the working layout, the hovered spot, and what
     to restore on cancel. The modal operator feeds it events; tests drive it directly."""
@@ -53,11 +40,12 @@ class Placement:
             raise RbmInputError(f"{arm_obj.name}: no RBM body mesh under this armature; add the body again")
         self.body = _body.reload_body(arm_obj)
         self.layout = body_layout(arm_obj)
-        self.original = {n: e.parent_vertices[0] for n, e in site_empties(self.mesh_obj).items()}
+        self.original = {n: (tuple(e.parent_vertices), e.matrix_parent_inverse.copy())
+                         for n, e in site_empties(self.mesh_obj).items()}
         self.original_json = arm_obj.get("rbm_layout_json")
         self.site = self.layout.names[0]
         self.hover = None
-        self.vertices = evaluated_vertices(context, self.mesh_obj)
+        self.vertices = _body.evaluated_vertices(context, self.mesh_obj)
         faces = self.body.faces
         self.bvh = BVHTree.FromPolygons(self.vertices.tolist(), faces.tolist())
 
@@ -87,8 +75,8 @@ class Placement:
         self.layout = move_site(self.layout, self.site, vertex, self.body.v_template)
         empty = site_empties(self.mesh_obj).get(self.site)
         if empty is None:
-            empty = _body.add_site(self.mesh_obj.users_collection[0], self.mesh_obj, self.site, vertex)
-        empty.parent_vertices[0] = vertex
+            empty = _body.add_site(self.mesh_obj.users_collection[0], self.mesh_obj, self.site)
+        _body.attach_sites(bpy.context, self.mesh_obj, [empty], self.layout.bind(self.body), self.vertices)
         return vertex
 
     def next_site(self):
@@ -103,7 +91,7 @@ class Placement:
         empties = site_empties(self.mesh_obj)
         for name, empty in empties.items():
             if name in self.original:
-                empty.parent_vertices[0] = self.original[name]
+                empty.parent_vertices, empty.matrix_parent_inverse = self.original[name]
             else:
                 bpy.data.objects.remove(empty)
         if self.original_json is None:
@@ -210,8 +198,8 @@ def apply_layout(context, arm_obj, layout):
     for empty in site_empties(mesh_obj).values():
         bpy.data.objects.remove(empty)
     collection = mesh_obj.users_collection[0]
-    for name, vertex in zip(binding.names, binding.vertex_ids):
-        _body.add_site(collection, mesh_obj, name, int(vertex))
+    empties = [_body.add_site(collection, mesh_obj, name) for name in binding.names]
+    _body.attach_sites(context, mesh_obj, empties, binding)
     arm_obj["rbm_layout"] = layout.name
     arm_obj["rbm_layout_json"] = layout.to_json()
 

@@ -9,9 +9,10 @@ import pytest
 from blender_env import MODULE
 from rbm_addon import rig
 from rbm_addon import rotations as R
-from rbm_addon.axes import points_to_blender
+from rbm_addon.axes import YUP_TO_ZUP, points_to_blender
 from rbm_addon.body import JOINT_NAMES, load_body
 from rbm_addon.layout import preset
+from rbm_addon.placement import frames_on
 
 RNG = np.random.default_rng(5)
 
@@ -65,11 +66,15 @@ def test_add_body_builds_skinned_mesh_armature_and_sites(extension, empty_scene,
     assert [s["rbm_site"] for s in sites] == layout.names
     binding = layout.bind(body)
     assert [s.parent_vertices[0] for s in sites] == binding.vertex_ids.tolist()
-    assert all(s.parent == mesh_obj and s.parent_type == 'VERTEX' and s.empty_display_type == 'ARROWS'
+    assert [sorted(s.parent_vertices) for s in sites] == np.sort(binding.facet_corners, axis=1).tolist()
+    assert all(s.parent == mesh_obj and s.parent_type == 'VERTEX_3' and s.empty_display_type == 'ARROWS'
                for s in sites)
     bpy.context.view_layer.update()
     site_pos = np.array([s.matrix_world.translation for s in sites])
     np.testing.assert_allclose(site_pos, points_to_blender(body.v_template[binding.vertex_ids]), atol=1e-5)
+    rot, _ = frames_on(layout, body, body.v_template)   # Eq. 1 frames at rest, core frame
+    site_rot = np.array([np.array(s.matrix_world)[:3, :3] for s in sites])
+    np.testing.assert_allclose(site_rot, YUP_TO_ZUP @ rot, atol=1e-5)
 
 
 def test_beta_and_pose_match_core_forward_kinematics_and_skinning(extension, empty_scene, body):
@@ -92,8 +97,6 @@ def test_beta_and_pose_match_core_forward_kinematics_and_skinning(extension, emp
     keys.key_pose_bones(arm_obj, np.arange(1, t + 1), JOINT_NAMES, quats,
                         rig.root_bone_locations(trans, rest[0]))
     ref = body.forward(betas, pose, trans)
-    sites = [o for o in bpy.data.objects if "rbm_site" in o]
-    site_ids = [s.parent_vertices[0] for s in sites]
     for f in range(t):
         empty_scene.frame_set(f + 1)
         joints = np.array([arm_obj.matrix_world @ arm_obj.pose.bones[n].head for n in JOINT_NAMES])
@@ -102,8 +105,46 @@ def test_beta_and_pose_match_core_forward_kinematics_and_skinning(extension, emp
         verts = evaluated_vertices(mesh_obj)
         verr = np.linalg.norm(verts - points_to_blender(ref.vertices[f]), axis=1)
         assert verr.max() < 1e-3, f"frame {f}: vertex error {verr.max() * 1000:.3f} mm"
-        site_pos = np.array([s.matrix_world.translation for s in sites])
-        np.testing.assert_allclose(site_pos, verts[site_ids], atol=1e-5)
+
+
+def angles_deg(a, b):
+    """Geodesic angles (degrees) between rotation matrices a and b [N,3,3]."""
+    cos = (np.trace(np.swapaxes(a, 1, 2) @ b, axis1=1, axis2=2) - 1) / 2
+    return np.degrees(np.arccos(np.clip(cos, -1, 1)))
+
+
+def test_site_gizmos_turn_with_the_posed_surface(extension, empty_scene, body):
+    """VERTEX_3 parenting + the rest offset: on a posed body each site Empty stays on its
+    vertex with its axes near the core's Eq. 1 frame (exact at rest, see above)."""
+    arm_obj, _ = added_body("rbm-all")
+    pose = np.zeros((1, 24, 3))
+    pose[0, 3] = [0.3, 0.4, 0.0]                                     # spine bent and twisted
+    pose[0, 15] = [0.2, 0.5, 0.0]                                    # head turned
+    pose[0, 16], pose[0, 18] = [0.0, 0.0, -1.0], [0.0, -1.2, 0.0]    # left arm lowered, elbow bent
+    pose[0, 17], pose[0, 19] = [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]
+    pose[0, 1], pose[0, 4], pose[0, 7] = [-0.8, 0.0, 0.1], [1.0, 0.0, 0.0], [0.3, 0.2, 0.0]
+    pose[0, 2] = [0.3, 0.0, -0.2]
+    trans = np.array([[0.2, 0.1, -0.3]])
+    keys = importlib.import_module(MODULE + ".operators._keys")
+    scene_mod = importlib.import_module(MODULE + ".operators._scene")
+    rest = scene_mod.bone_rest_quaternions(arm_obj, JOINT_NAMES)
+    keys.key_pose_bones(arm_obj, np.array([1]), JOINT_NAMES,
+                        rig.pose_bone_quaternions(R.axis_angle_to_quat(pose), rest),
+                        rig.root_bone_locations(trans, rest[0]))
+    empty_scene.frame_set(1)
+    layout = preset("rbm-all")
+    sites = sorted((o for o in bpy.data.objects if "rbm_site" in o), key=lambda o: layout.names.index(o["rbm_site"]))
+    rot, pos = frames_on(layout, body, body.forward(np.zeros(10), pose, trans).vertices[0])
+    rot_rest, _ = frames_on(layout, body, body.v_template)
+    world = np.array([np.array(s.matrix_world) for s in sites])
+    angle = angles_deg(world[:, :3, :3], YUP_TO_ZUP @ rot)
+    turned = angles_deg(rot_rest, rot)
+    offset = np.linalg.norm(world[:, :3, 3] - points_to_blender(pos), axis=1)
+    assert np.sum(turned > 20) >= 10                 # the sites really turned with the pose
+    feet = np.isin(layout.names, ["l_foot", "r_foot"])
+    assert angle[~feet].max() < 2.0, dict(zip(layout.names, angle.round(2)))
+    assert angle[feet].max() < 6.0, dict(zip(layout.names, angle.round(2)))   # skinning shears the instep
+    assert offset.max() < 2.5e-3, dict(zip(layout.names, (1000 * offset).round(2)))
 
 
 def test_missing_smpl_file_reports_and_changes_nothing(extension, empty_scene, tmp_path):
