@@ -73,6 +73,10 @@ def _frame_range(frame, num_frames: int, where: str) -> tuple:
     return start, stop
 
 
+def _span(start, stop) -> str:
+    return f"frame {start}" if stop == start + 1 else f"frames {start}..{stop - 1}"
+
+
 def _mean_quaternion(q: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Weighted mean rotation of q [F,N,4] with weights w [F,N]: the principal eigenvector of Σ w q qᵀ."""
     m = np.einsum("fn,fni,fnj->nij", w, q, q)
@@ -86,7 +90,7 @@ def _sample(tracks, cols, names, start, stop):
     valid &= np.isfinite(pos).all(-1)
     absent = [n for n, ok in zip(names, valid.any(0)) if not ok]
     if absent:
-        span = f"frame {start}" if stop == start + 1 else f"frames {start}..{stop - 1}"
+        span = _span(start, stop)
         raise RbmCalibrationError(
             f"{_where(tracks)}: the RBMs {absent} are missing (occluded or invalid) in calibration {span}; "
             "calibrate on a frame where every plate is tracked")
@@ -158,13 +162,13 @@ def tpose_deviations(layout, plates: np.ndarray, sites: np.ndarray) -> list:
     return out
 
 
-def _check_tpose(tracks, layout, plates, sites, start):
+def _check_tpose(tracks, layout, plates, sites, span):
     bad = sorted((d for d in tpose_deviations(layout, plates, sites) if d[2] > TPOSE_TOLERANCE_DEG),
                  key=lambda d: -d[2])
     if bad:
         limbs = "; ".join(f"{name} is {angle:.0f}° off (seen from the {parent} plate)" for name, parent, angle in bad)
         raise RbmCalibrationError(
-            f"{_where(tracks)}: frame {start} is not a T-pose: {limbs} (tolerance {TPOSE_TOLERANCE_DEG:.0f}°); "
+            f"{_where(tracks)}: {span} is not a T-pose: {limbs} (tolerance {TPOSE_TOLERANCE_DEG:.0f}°); "
             "calibrate on a frame where the performer stands upright, arms straight out to the sides, legs straight")
 
 
@@ -323,7 +327,7 @@ def calibrate(tracks: RigidBodyTracks, layout, body, frame, betas=None) -> Calib
     binding = layout.bind(body)
     sites = _tpose_sites(body, layout, binding, beta)[0][0]
     heading, shift = fit_heading(sites, plates)
-    _check_tpose(tracks, layout, plates, sites @ _yaw_matrix(heading).T, start)
+    _check_tpose(tracks, layout, plates, sites @ _yaw_matrix(heading).T, _span(start, stop))
     if not fixed:
         for _ in range(_FIT_ROUNDS):
             beta = _fit_betas(body, layout, binding, plates, beta, heading)
