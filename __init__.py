@@ -5,36 +5,28 @@ rbm_addon/ (which never imports bpy).
 """
 import bpy
 
-from .operators import add_body, import_tracks, update_body_shape
-from .operators import solve
-from .operators import retarget
-from .operators import export
-from .operators import cli
-from .operators import place_sites
-from .panels import menus, preferences, sidebar
+from .operators import (add_body, cli, export, import_tracks, place_sites, retarget, solve,
+                        update_body_shape)
+from .panels import menus, preferences, settings, sidebar
 
-_MODULES = (preferences, import_tracks, add_body, update_body_shape, sidebar)
-_MODULES += (solve,)
-_MODULES += (retarget,)
-_MODULES += (export,)
-_MODULES += (place_sites,)
-
-
-def _classes():
-    return [cls for module in _MODULES for cls in module.CLASSES]
+CLASSES = tuple(cls for module in (preferences, import_tracks, add_body, update_body_shape, place_sites,
+                                   solve, retarget, export, settings, sidebar)
+                for cls in module.CLASSES)
 
 
 def register():
-    for cls in _classes():
+    for cls in CLASSES:
         bpy.utils.register_class(cls)
+    retarget.register_properties()
+    settings.register_properties()
     menus.register()
     cli.register()
-    retarget.register_properties()
 
 
 def unregister():
-    retarget.unregister_properties()
     cli.unregister()
     menus.unregister()
-    for cls in reversed(_classes()):
+    settings.unregister_properties()
+    retarget.unregister_properties()
+    for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

@@ -3,7 +3,7 @@ armature (the RBM body or a retargeted rig) as FBX / BVH through Blender's own e
 import os
 
 import bpy
-from bpy.props import StringProperty
+from bpy.props import EnumProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper
 
 from ..rbm_addon.calibration import Calibration
@@ -98,10 +98,19 @@ class RBM_OT_export(bpy.types.Operator, ExportHelper):
     bl_label = "Export RBM Motion"
     bl_options = {'REGISTER', 'UNDO'}
 
-    filename_ext = ".npz"
     filter_glob: StringProperty(default="*.npz;*.fbx;*.bvh", options={'HIDDEN'})
+    format: EnumProperty(name="Format", default='NPZ', description="The file browser's extension (the "
+                         "file's extension picks the format)",
+                         items=[('NPZ', "AMASS npz", "SMPL motion of the RBM body (.npz)"),
+                                ('FBX', "FBX", "Animated armature and mesh (.fbx)"),
+                                ('BVH', "BVH", "Animated armature (.bvh)")])
     armature: StringProperty(name="Armature", default="",
                              description="Armature to export (empty: the active object, else the RBM body)")
+
+    @property
+    def filename_ext(self):
+        """ExportHelper's extension, following ``format``."""
+        return "." + self.format.lower()
 
     def execute(self, context):
         try:

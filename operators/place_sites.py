@@ -145,6 +145,9 @@ class RBM_OT_place_sites(bpy.types.Operator):
         except RbmError as exc:
             self.report({'ERROR'}, str(exc))
             return {'CANCELLED'}
+        # Started from the sidebar, the context region is the sidebar's: cast from the viewport's.
+        self._region = next(r for r in context.area.regions if r.type == 'WINDOW')
+        self._rv3d = context.area.spaces.active.region_3d
         self._handle = None
         if not bpy.app.background:
             self._handle = bpy.types.SpaceView3D.draw_handler_add(
@@ -164,8 +167,11 @@ class RBM_OT_place_sites(bpy.types.Operator):
         context.area.tag_redraw()
 
     def modal(self, context, event):
-        xy = (event.mouse_region_x, event.mouse_region_y)
-        region, rv3d = context.region, context.region_data
+        region, rv3d = self._region, self._rv3d
+        xy = (event.mouse_x - region.x, event.mouse_y - region.y)
+        outside = not (0 <= xy[0] < region.width and 0 <= xy[1] < region.height)
+        if outside and event.type in {'MOUSEMOVE', 'LEFTMOUSE'}:
+            return {'PASS_THROUGH'}
         if event.type == 'MOUSEMOVE':
             self.session.move_hover(region, rv3d, xy)
             context.area.tag_redraw()
@@ -242,6 +248,9 @@ class RBM_OT_save_site_layout(_OnBody, bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     name: StringProperty(name="Name", default="my_layout")
+
+    def invoke(self, context, event):
+        return context.window_manager.invoke_props_dialog(self)
 
     def execute(self, context):
         arm = _body.body_armature(context.active_object)

@@ -182,6 +182,9 @@ class RBM_OT_save_bone_map(_OnTarget, bpy.types.Operator):
 
     name: StringProperty(name="Name", default="my_rig")
 
+    def invoke(self, context, event):
+        return context.window_manager.invoke_props_dialog(self)
+
     def execute(self, context):
         try:
             target = find_target(context, self.target)

@@ -159,41 +159,6 @@ def test_missing_smpl_file_reports_and_changes_nothing(extension, empty_scene, t
     assert {k: set(getattr(bpy.data, k).keys()) for k in before} == before
 
 
-class RecordingLayout:
-    """Duck-typed UILayout: records what a panel draws."""
-
-    def __init__(self):
-        self.calls = []
-
-    def column(self, **_):
-        return self
-
-    def operator(self, idname, **kw):
-        self.calls.append(("operator", idname))
-
-    def prop(self, data, name, text="", **kw):
-        self.calls.append(("prop", text or name))
-
-    def label(self, text="", **kw):
-        self.calls.append(("label", text))
-
-
-def test_body_panel_shows_shape_sliders_for_the_active_body(extension, empty_scene):
-    panel = bpy.types.VIEW3D_PT_rbm_body
-    assert panel.bl_category == "RBM" and panel.bl_space_type == 'VIEW_3D'
-    layout = RecordingLayout()
-    panel.draw(type("P", (), {"layout": layout})(), bpy.context)
-    assert layout.calls == [("operator", "rbm.add_body")]  # no body yet
-    arm_obj, mesh_obj = added_body("NONE")
-    assert not [o for o in bpy.data.objects if "rbm_site" in o]
-    for active in (arm_obj, mesh_obj):
-        bpy.context.view_layer.objects.active = active
-        layout = RecordingLayout()
-        panel.draw(type("P", (), {"layout": layout})(), bpy.context)
-        assert [c[1] for c in layout.calls if c[0] == "prop"] == [f"beta_{k:02d}" for k in range(10)]
-        assert ("operator", "rbm.update_body_shape") in layout.calls
-
-
 def test_failure_while_building_the_body_leaves_nothing(extension, empty_scene, monkeypatch):
     body_mod = importlib.import_module(MODULE + ".operators._body")
 

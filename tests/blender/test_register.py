@@ -22,7 +22,7 @@ def snapshot():
 
 
 def test_register_unregister_twice_leaves_nothing(extension):
-    classes = extension._classes()
+    classes = extension.CLASSES
     names = [c.__name__ for c in classes]
     assert {"IMPORT_ANIM_OT_rbm_tracks", "RBM_OT_add_body", "VIEW3D_PT_rbm_body"} <= set(names)
     assert all(c.is_registered for c in classes)
@@ -34,7 +34,7 @@ def test_register_unregister_twice_leaves_nothing(extension):
     assert clean["types"] == [] and "menu_import" not in clean["menu"]
     for _ in range(2):
         module = enable_extension()
-        assert all(c.is_registered for c in module._classes())
+        assert all(c.is_registered for c in module.CLASSES)
         assert menu_draw_names().count("menu_import") == 1
         disable_extension()
         assert snapshot() == clean
@@ -42,7 +42,7 @@ def test_register_unregister_twice_leaves_nothing(extension):
 
 
 def test_every_operator_is_undoable(extension):
-    operators = [c for c in extension._classes() if issubclass(c, bpy.types.Operator)]
+    operators = [c for c in extension.CLASSES if issubclass(c, bpy.types.Operator)]
     assert len(operators) >= 3
     for op in operators:
         assert {'REGISTER', 'UNDO'} <= set(op.bl_options), op.__name__

@@ -1,0 +1,29 @@
+"""What the sidebar remembers per scene (``Scene.rbm``): the retarget target and its mapping."""
+import bpy
+from bpy.props import EnumProperty, PointerProperty, StringProperty
+
+from ..operators.retarget import MAPPINGS
+
+
+def _is_user_armature(_settings, obj):
+    return obj.type == 'ARMATURE' and "rbm_body_source" not in obj
+
+
+class RbmSceneSettings(bpy.types.PropertyGroup):
+    target: PointerProperty(type=bpy.types.Object, name="Target", poll=_is_user_armature,
+                            description="Your armature to retarget the solved motion onto")
+    mapping: EnumProperty(name="Mapping", items=MAPPINGS, default='rigify',
+                          description="How the SMPL joints map onto the target's bones")
+    mapping_file: StringProperty(name="Mapping File", subtype='FILE_PATH', default="",
+                                 description="Custom mapping JSON (empty: the bone map picked below)")
+
+
+def register_properties():
+    bpy.types.Scene.rbm = PointerProperty(type=RbmSceneSettings)
+
+
+def unregister_properties():
+    del bpy.types.Scene.rbm
+
+
+CLASSES = (RbmSceneSettings,)
