@@ -1,4 +1,5 @@
-"""What the sidebar remembers per scene (``Scene.rbm``): the retarget target and its mapping."""
+"""What the sidebar remembers per scene (``Scene.rbm``): the solver model, the retarget target
+and its mapping."""
 import bpy
 from bpy.props import EnumProperty, PointerProperty, StringProperty
 
@@ -10,6 +11,8 @@ def _is_user_armature(_settings, obj):
 
 
 class RbmSceneSettings(bpy.types.PropertyGroup):
+    model: StringProperty(name="Model", subtype='FILE_PATH', default="",
+                          description="ONNX regressor with its .json card (empty: the shipped RBM-All model)")
     target: PointerProperty(type=bpy.types.Object, name="Target", poll=_is_user_armature,
                             description="Your armature to retarget the solved motion onto")
     mapping: EnumProperty(name="Mapping", items=MAPPINGS, default='rigify',

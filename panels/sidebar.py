@@ -15,6 +15,7 @@ from ..rbm_addon.body import JOINT_NAMES
 from ..rbm_addon.calibration import Calibration
 from ..rbm_addon.errors import RbmError
 from ..rbm_addon.layout import PRESET_NAMES
+from ..rbm_addon.solver import DEFAULT_MODEL
 
 
 class _RbmPanel:
@@ -148,7 +149,12 @@ class VIEW3D_PT_rbm_solve(_RbmPanel, bpy.types.Panel):
         calibrate = col.operator("rbm.calibrate", icon='ARMATURE_DATA')
         if take is not None:
             draw_calibration(col.column(align=True), take, context.scene)
+        settings = context.scene.rbm
+        col.prop(settings, "model")
+        if not settings.model and not os.path.isfile(DEFAULT_MODEL):
+            hint(col, "No shipped model: choose an .onnx model")
         solve = col.operator("rbm.solve", icon='PLAY')
+        solve.model = settings.model
         if ready:
             for props in (calibrate, solve):
                 props.take, props.armature = take.name, arm_obj.name

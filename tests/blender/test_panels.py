@@ -208,7 +208,10 @@ def test_the_flow_by_clicking_the_buttons_as_drawn(extension, empty_scene, tmp_p
     assert bpy.ops.rbm.calibrate(**calibrate.props.values) == {'FINISHED'}
     labels = Drawn().labels("VIEW3D_PT_rbm_solve")
     assert f"Calibrated on frame {scene.frame_start}" in labels and "Residual mean" in labels
-    assert bpy.ops.rbm.solve(**solve.props.values, model=model) == {'FINISHED'}
+    scene.rbm.model = model
+    solve = Drawn().button("VIEW3D_PT_rbm_solve", "rbm.solve")
+    assert solve.props.values == {"take": take.name, "armature": arm.name, "model": model}
+    assert bpy.ops.rbm.solve(**solve.props.values) == {'FINISHED'}
     assert "Solved:" in Drawn().labels("VIEW3D_PT_rbm_solve")
 
     # Retarget: pick the rig, a custom map of bone rows, fill it from a preset, retarget.
