@@ -192,7 +192,7 @@ def test_the_flow_by_clicking_the_buttons_as_drawn(extension, empty_scene, tmp_p
     d_button = next(c for c in body if c.name == "rbm.site_layout_preset" and c.text == "D")
     assert bpy.ops.rbm.site_layout_preset(**d_button.props.values) == {'FINISHED'}
     assert "layout D" in Drawn().labels("VIEW3D_PT_rbm_body")
-    preset_all = next(c for c in body if c.name == "rbm.site_layout_preset" and c.text == "All")
+    preset_all = next(c for c in body if c.name == "rbm.site_layout_preset" and c.text == "RBM-All")
     assert bpy.ops.rbm.site_layout_preset(**preset_all.props.values) == {'FINISHED'}
 
     # Calibrate & Solve: the buttons name the take and the body; the T-pose frame is the current one.
