@@ -97,7 +97,8 @@ class VIEW3D_PT_rbm_body(_RbmPanel, bpy.types.Panel):
         col.label(text=f"Sites: layout {arm_obj.get('rbm_layout', 'none')}")
         grid = col.grid_flow(row_major=True, columns=4, even_columns=True, align=True)
         for name in PRESET_NAMES:
-            grid.operator("rbm.site_layout_preset", text="RBM-All" if name == "rbm-all" else name).preset = name
+            label = "RBM-All" if name == "rbm-all" else name
+            grid.operator("rbm.site_layout_preset", text=label).preset = name
         col.operator("rbm.place_sites", icon='RESTRICT_SELECT_OFF')
         row = col.row(align=True)
         row.operator("rbm.save_site_layout", icon='FILE_TICK')
