@@ -62,7 +62,7 @@ def long_take(path: str, minutes: float) -> int:
     return markers.num_frames
 
 
-def stages(path: str, model: str | None, threads: int | None) -> dict:
+def stages(path: str, model: str | None, threads: int | None, out: str) -> dict:
     layout = preset("rbm-all")
     body = load_body("open")
     tracks, t_read = _timed(read_tracks, path, clusters="layout", layout=layout)
@@ -70,7 +70,6 @@ def stages(path: str, model: str | None, threads: int | None) -> dict:
     cal, t_cal = _timed(calibrate, tracks, layout, body, 0)
     calibrated, t_apply = _timed(cal.apply, tracks)
     motion, t_solve = _timed(solve, calibrated, model, threads=threads)
-    out = os.path.join(os.path.dirname(path), "bench_out.npz")
     _, t_write = _timed(write_motion_npz, out, motion, layout, cal)
     return {"frames": tracks.num_frames, "read": t_read, "fill_gaps": t_fill, "calibrate": t_cal,
             "apply": t_apply, "solve": t_solve, "write": t_write}
@@ -107,7 +106,7 @@ def main(argv=None) -> int:
         print("| take | " + " | ".join(cols) + " | total s | frames/s | command s |")
         print("|" + "---|" * (len(cols) + 4))
         for label, take in (("sample take", TAKE), (f"{args.minutes:g} min", path)):
-            row = stages(take, model, args.threads)
+            row = stages(take, model, args.threads, os.path.join(tmp, "stages.npz"))
             total = sum(row[k] for k in cols[1:])
             wall = command(take, model, args.threads, os.path.join(tmp, "cmd.npz"))
             cells = [str(row["frames"])] + [f"{row[k]:.3f}" for k in cols[1:]]
