@@ -93,3 +93,17 @@ def test_solves_end_to_end_through_the_cli(tmp_path, capsys):
     solved, truth = read_motion_npz(out), read_motion_npz(TRUTH)
     assert solved.num_frames == truth.num_frames and solved.fps == truth.fps
     assert solved.metadata["calibration"] and solved.metadata["layout"]
+
+
+@pytest.mark.skipif(not os.path.exists(MODEL), reason="needs the shipped model rbm_addon/models/rbm_all.onnx")
+def test_shipped_model_solves_the_sample_take_and_calibration_helps(tmp_path, capsys):
+    from training.metrics import sequence_errors, summarize
+
+    body, truth = load_body("open"), read_motion_npz(TRUTH)
+    scores = {}
+    for label, options in (("calibrated", ["--calibration-frame", "0"]), ("raw", [])):
+        out = tmp_path / f"{label}.npz"
+        assert cli.main(["solve", TAKE, *options, "-o", str(out)]) == 0, capsys.readouterr().err
+        scores[label] = summarize([sequence_errors(body, read_motion_npz(out), truth)])
+    assert scores["calibrated"]["mpjpe_mm"] < 100.0, scores
+    assert scores["calibrated"]["mpjae_deg"] < scores["raw"]["mpjae_deg"], scores
