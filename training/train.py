@@ -160,6 +160,8 @@ def run(config: dict, resume=False, budget_minutes=None, threads=None, max_steps
     else:
         mean, std = feature_stats(train_set, np.random.default_rng(seed))
         model.set_input_stats(mean, std)
+    state["threads"] = torch.get_num_threads()  # of the latest (re)start
+    state["budget_minutes"] = budget / 60.0
     with open(os.path.join(run_dir, "config.json"), "w") as fh:
         json.dump(config, fh, indent=1)
 

@@ -137,3 +137,19 @@ def test_missing_corrupt_and_cardless_models(tmp_path):
     (tmp_path / "good.json").write_text(card.replace(FEATURE_VERSION, "old-features"))
     with pytest.raises(RbmModelError, match="features"):
         solver.solve(random_tracks(10), good)
+
+
+def test_shipped_model_solves_a_synthesised_take():
+    """The committed RBM-All model and its card match this code's layout and features."""
+    from rbm_addon.body import load_body
+    from rbm_addon.synthesis import synthesize
+
+    card = solver.read_card(solver.DEFAULT_MODEL)
+    assert card["sites"] == LAYOUT.names and card["feature_size"] == F
+    t = np.arange(150)[:, None, None] / 60.0
+    poses = np.zeros((150, 24, 3))
+    poses[:, [16, 17], 2] = 0.3 * np.sin(3 * t[:, 0])  # arms swinging from the T-pose
+    trans = np.concatenate([0 * t[:, 0], 0.05 + 0 * t[:, 0], 0.5 * t[:, 0]], axis=1)
+    out = solver.solve(synthesize(load_body("open"), LAYOUT, np.zeros(10), poses, trans), threads=1)
+    assert out.poses.shape == (150, 24, 3) and out.fps == 60.0
+    assert np.abs(out.trans - trans).mean() < 0.05  # a trained model, not noise: within 5 cm
