@@ -176,7 +176,9 @@ def _calibrate(tracks, layout, frame, say):
 
     cal = calibrate(tracks, layout, load_body("open"), frame)
     worst = max(range(len(cal.names)), key=lambda i: cal.residuals[i])
-    say(f"calibrated on frame {frame} of {tracks.metadata.get('source', 'the take')}: heading "
+    start, stop = cal.frames
+    span = f"frame {start}" if stop == start + 1 else f"frames {start}..{stop - 1}"
+    say(f"calibrated on {span} of {tracks.metadata.get('source', 'the take')}: heading "
         f"{cal.heading * 57.29577951:.1f}°, plates {1000 * cal.residuals.mean():.1f} mm from their virtual RBMs "
         f"on average (farthest {cal.names[worst]}: {1000 * cal.residuals[worst]:.1f} mm)")
     return cal
