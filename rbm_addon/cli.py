@@ -8,6 +8,7 @@ Progress goes to stderr; nothing but ``--help`` output goes to stdout.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
@@ -179,7 +180,7 @@ def _calibrate(tracks, layout, frame, say):
     start, stop = cal.frames
     span = f"frame {start}" if stop == start + 1 else f"frames {start}..{stop - 1}"
     say(f"calibrated on {span} of {tracks.metadata.get('source', 'the take')}: heading "
-        f"{cal.heading * 57.29577951:.1f}°, plates {1000 * cal.residuals.mean():.1f} mm from their virtual RBMs "
+        f"{math.degrees(cal.heading):.1f}°, plates {1000 * cal.residuals.mean():.1f} mm from their virtual RBMs "
         f"on average (farthest {cal.names[worst]}: {1000 * cal.residuals[worst]:.1f} mm)")
     return cal
 
