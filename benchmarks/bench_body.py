@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
-import time
 
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from benchmarks._machine import best_time, machine_line  # noqa: E402
 from rbm_addon.body import JOINT_NAMES, load_body  # noqa: E402
 
 # RBM -> (joint, child joint): the site is the vertex nearest the bone's middle.
@@ -35,24 +34,8 @@ def site_subset(body):
     return np.unique(np.concatenate([sites, ring]))
 
 
-def cpu_name():
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
-def best_time(fn, repeats):
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def main(argv=None):
@@ -68,8 +51,8 @@ def main(argv=None):
     rows = [("all vertices", None, np.float64), ("all vertices, float32", None, np.float32),
             ("site subset", ids, np.float64), ("site subset, float32", ids, np.float32),
             ("joints only (0 vertices)", ids[:0], np.float64)]
-    print(f"machine: {cpu_name()}, {os.cpu_count()} cores; numpy {np.__version__}; "
-          f"open body {body.num_vertices} vertices, {len(body.faces)} faces")
+    print(machine_line())
+    print(f"open body {body.num_vertices} vertices, {len(body.faces)} faces")
     print(f"forward(betas [10], pose [{args.frames},24,3], trans), best of {args.repeats}\n")
     print(f"{'path':26s} {'vertices':>8s} {'seconds':>9s} {'frames/s':>10s} {'vs all':>8s}")
     base = None

@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
-import time
 
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from benchmarks._machine import best_time, machine_line  # noqa: E402
 from rbm_addon.body import load_body  # noqa: E402
 from rbm_addon.features import normalize  # noqa: E402
 from rbm_addon.layout import preset  # noqa: E402
@@ -24,24 +23,8 @@ from rbm_addon.synthesis import site_frames, synthesize  # noqa: E402
 FULL_MESH_FRAMES = 500  # the full-mesh reference is timed on fewer frames (memory), then scaled
 
 
-def cpu_name():
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
-def best_of(repeats, fn):
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def main():
@@ -57,8 +40,7 @@ def main():
     pose = rng.normal(size=(t, 24, 3)) * 0.4
     trans = rng.normal(size=(t, 3))
 
-    print(f"machine: {cpu_name()}, {os.cpu_count()} logical CPUs, "
-          f"Python {platform.python_version()}, numpy {np.__version__}")
+    print(machine_line())
     print(f"body: {body.name} ({body.num_vertices} vertices, {len(body.faces)} faces); "
           f"{t} frames; best of {args.repeats}\n")
     print("| layout | RBMs | posed vertices | bind (ms) | synthesize (s) | frames/s "
@@ -66,19 +48,19 @@ def main():
     print("|---|---|---|---|---|---|---|---|---|")
     for key in ("rbm-all", "A", "D"):
         layout = preset(key)
-        t_bind = best_of(args.repeats, lambda: layout.bind(body))
+        t_bind = best_time(lambda: layout.bind(body), args.repeats)
         binding = layout.bind(body)
-        t_syn = best_of(args.repeats, lambda: synthesize(body, layout, betas, pose, trans,
-                                                         binding=binding))
+        t_syn = best_time(lambda: synthesize(body, layout, betas, pose, trans, binding=binding),
+                          args.repeats)
         tracks = synthesize(body, layout, betas, pose, trans, binding=binding)
-        t_norm = best_of(args.repeats, lambda: normalize(tracks, layout))
+        t_norm = best_time(lambda: normalize(tracks, layout), args.repeats)
         m = FULL_MESH_FRAMES
 
         def full_mesh():
             verts = body.forward(betas, pose[:m], trans[:m]).vertices
             site_frames(verts, binding, lambda ids: ids)
 
-        t_full = best_of(args.repeats, full_mesh) * t / m
+        t_full = best_time(full_mesh, args.repeats) * t / m
         print(f"| {layout.name} | {len(layout)} | {len(binding.ring_ids)} | {t_bind * 1e3:.1f} "
               f"| {t_syn:.3f} | {t / t_syn:,.0f} | {t / t_full:,.0f} | {t_full / t_syn:.0f}x "
               f"| {t / t_norm:,.0f} |")
