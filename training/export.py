@@ -5,13 +5,16 @@ axes, checked against torch to 1e-4 on random input) and its card ``.json`` besi
 site order, fps, window/stride, feature version, model and loss settings, training data, split,
 steps/epochs/time, parameters, FLOPs per 120 frames, ONNX size, onnxruntime single-thread
 throughput, and validation metrics (``training.evaluate`` on the validation performers) of this
-run and of each ``--compare`` run (exported to its own run folder first), one row per run.
+run and of each ``--compare`` run (exported to its own run folder first), one row per run with
+its steps, epochs, minutes, budget and torch threads; ``--note`` adds free-text ``notes`` (e.g.
+which rows form an equal-budget experiment).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import re
 import sys
 import time
 import warnings
@@ -82,12 +85,27 @@ def ort_throughput(path, window=120, batch=16, seconds=3.0) -> float:
     return runs * batch * window / (time.perf_counter() - t0)
 
 
-def write_card(onnx_path, model, ckpt, extra: dict) -> dict:
+def run_budget(run_dir, state):
+    """(budget minutes, torch threads) of a run: from its state (``train.py`` records them), else
+    from the ``run ...`` line of its ``log.txt`` (runs trained before they were recorded)."""
+    budget, threads = state.get("budget_minutes"), state.get("threads")
+    log = os.path.join(run_dir, "log.txt")
+    if (budget is None or threads is None) and os.path.exists(log):
+        with open(log, encoding="utf-8") as fh:
+            found = re.search(r"budget ([0-9.]+) min, (\d+) threads", fh.read())
+        if found:
+            budget = float(found[1]) if budget is None else budget
+            threads = int(found[2]) if threads is None else threads
+    return budget, threads
+
+
+def write_card(onnx_path, model, ckpt, extra: dict, run_dir=".") -> dict:
     """The model card beside ``onnx_path`` (format read by ``rbm_addon.solver.read_card``)."""
     config, state = ckpt["config"], ckpt["state"]
     layout = preset(config.get("layout", "rbm-all"))
     window = int(config.get("window", 120))
     last = state["history"][-1] if state["history"] else {}
+    budget, threads = run_budget(run_dir, state)
     card = {
         "format": CARD_FORMAT,
         "name": config["name"],
@@ -108,7 +126,7 @@ def write_card(onnx_path, model, ckpt, extra: dict) -> dict:
         "training": {"steps": state["step"], "epochs": round(last.get("epochs", 0.0), 2),
                      "minutes": round(state["elapsed_s"] / 60, 1),
                      "best_val_loss": state["best_val"], "seed": config.get("seed", 0),
-                     "budget_minutes": state.get("budget_minutes"), "torch_threads": state.get("threads")},
+                     "budget_minutes": budget, "torch_threads": threads},
         "parameters": int(sum(p.numel() for p in model.parameters())),
         "flops_per_120_frames": count_flops(model, 120),
         "onnx_bytes": os.path.getsize(onnx_path),
@@ -152,14 +170,17 @@ def data_description(ckpt) -> dict:
     }
 
 
-def export_run(run_dir, out, checkpoint="best", compare=(), evaluate=True, bench_seconds=3.0) -> dict:
+def export_run(run_dir, out, checkpoint="best", compare=(), evaluate=True, bench_seconds=3.0,
+               notes=()) -> dict:
     """Export ``run_dir``'s checkpoint to ``out`` with its card; see the module docstring."""
     model, ckpt = load_checkpoint(os.path.join(run_dir, f"{checkpoint}.pt"))
     err = export_onnx(model, out)
     extra = data_description(ckpt)
     extra["parity_max_abs_error"] = err
     extra["ort_frames_per_s_1thread"] = round(ort_throughput(out, seconds=bench_seconds))
-    write_card(out, model, ckpt, extra)  # a first card, so the solver can load the model
+    if notes:
+        extra["notes"] = list(notes)
+    write_card(out, model, ckpt, extra, run_dir)  # a first card, so the solver can load the model
     metrics = {}
     if evaluate:
         runs = [(ckpt["config"], out)]
@@ -167,7 +188,7 @@ def export_run(run_dir, out, checkpoint="best", compare=(), evaluate=True, bench
             m2, c2 = load_checkpoint(os.path.join(other, f"{checkpoint}.pt"))
             path2 = os.path.join(other, "model.onnx")
             export_onnx(m2, path2)
-            write_card(path2, m2, c2, data_description(c2))
+            write_card(path2, m2, c2, data_description(c2), other)
             runs.append((c2["config"], path2))
         for config, path in runs:
             row = validation_metrics(path, config)
@@ -175,11 +196,13 @@ def export_run(run_dir, out, checkpoint="best", compare=(), evaluate=True, bench
                 card = json.load(fh)
             row.update(loss=config.get("loss", {}).get("pose", "geodesic"), run=config["name"],
                        steps=card["training"]["steps"], epochs=card["training"]["epochs"],
-                       minutes=card["training"]["minutes"])
+                       minutes=card["training"]["minutes"],
+                       budget_minutes=card["training"]["budget_minutes"],
+                       torch_threads=card["training"]["torch_threads"])
             metrics[config["name"]] = row
             print(f"validation {config['name']}: {json.dumps(row)}", flush=True)
     extra["metrics"] = metrics
-    return write_card(out, model, ckpt, extra)
+    return write_card(out, model, ckpt, extra, run_dir)
 
 
 def main(argv=None) -> int:
@@ -188,9 +211,11 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=DEFAULT_OUT, help="output .onnx (card written beside it)")
     ap.add_argument("--checkpoint", default="best", choices=["best", "last"])
     ap.add_argument("--compare", action="append", default=[], help="another run to evaluate into the card")
+    ap.add_argument("--note", action="append", default=[], help="a free-text note for the card")
     ap.add_argument("--no-eval", action="store_true", help="skip the validation metrics")
     args = ap.parse_args(argv)
-    card = export_run(args.run, args.out, args.checkpoint, args.compare, not args.no_eval)
+    card = export_run(args.run, args.out, args.checkpoint, args.compare, not args.no_eval,
+                      notes=args.note)
     print(json.dumps({k: card[k] for k in ("name", "parameters", "flops_per_120_frames", "onnx_bytes",
                                            "ort_frames_per_s_1thread", "parity_max_abs_error")}))
     return 0

@@ -65,3 +65,12 @@ def test_exported_run_has_a_card_the_solver_uses(tmp_path):
     result = solver.solve(tracks, out, threads=1)
     assert result.poses.shape == (300, 24, 3) and result.betas.shape == (10,)
     assert np.all(np.isfinite(result.poses)) and np.all(np.isfinite(result.trans))
+
+
+def test_run_budget_from_state_else_from_the_log(tmp_path):
+    assert export.run_budget(str(tmp_path), {"budget_minutes": 60.0, "threads": 2}) == (60.0, 2)
+    assert export.run_budget(str(tmp_path), {}) == (None, None)
+    (tmp_path / "log.txt").write_text("data: 3 training\nrun x: 10 parameters, 1.0 MFLOPs per 120 "
+                                      "frames, 9 validation windows, budget 30.0 min, 1 threads\n")
+    assert export.run_budget(str(tmp_path), {}) == (30.0, 1)
+    assert export.run_budget(str(tmp_path), {"threads": 4}) == (30.0, 4)
