@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -23,6 +22,7 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
+from benchmarks._machine import machine_line  # noqa: E402
 from rbm_addon.body import load_body  # noqa: E402
 from rbm_addon.calibration import calibrate  # noqa: E402
 from rbm_addon.exporters import write_motion_npz  # noqa: E402
@@ -33,17 +33,6 @@ from rbm_addon.tracks import MarkerTracks, fill_gaps  # noqa: E402
 from rbm_addon.writers import write_c3d  # noqa: E402
 
 TAKE = os.path.join(ROOT, "examples", "sample_take.c3d")
-
-
-def _cpu() -> str:
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown cpu"
 
 
 def _timed(fn, *args, **kwargs):
@@ -100,8 +89,7 @@ def main(argv=None) -> int:
             model, kind = tiny_model(os.path.join(tmp, "tiny.onnx")), "tiny per-frame stand-in"
         path = os.path.join(tmp, "long.c3d")
         long_take(path, args.minutes)
-        print(f"machine: {_cpu()}, {os.cpu_count()} cores; python {platform.python_version()}; "
-              f"model: {kind}; onnxruntime threads {args.threads}")
+        print(f"{machine_line()}; model: {kind}; onnxruntime threads {args.threads}")
         cols = ("frames", "read", "fill_gaps", "calibrate", "apply", "solve", "write")
         print("| take | " + " | ".join(cols) + " | total s | frames/s | command s |")
         print("|" + "---|" * (len(cols) + 4))
