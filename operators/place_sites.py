@@ -9,7 +9,6 @@ when Blender has a UI.
 import os
 
 import bpy
-import numpy as np
 from bpy.props import EnumProperty, StringProperty
 from bpy_extras import view3d_utils
 from mathutils.bvhtree import BVHTree

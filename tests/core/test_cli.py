@@ -6,52 +6,21 @@ import subprocess
 import sys
 
 import numpy as np
-import onnx
 import pytest
-from onnx import TensorProto, helper
 
 from rbm_addon import cli, solver
 from rbm_addon.body import load_body
 from rbm_addon.calibration import Calibration
 from rbm_addon.exporters import read_motion_npz
-from rbm_addon.features import FEATURE_VERSION, feature_size
 from rbm_addon.layout import preset
 from rbm_addon.synthesis import synthesize
 from rbm_addon.writers import cluster_markers, write_c3d
+from tests.stub_model import per_frame_model
 from tools.make_sample_take import physical_layout, random_offsets
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 LAYOUT = preset("rbm-all")
 FRAMES = 90
-
-
-def tiny_model(path, layout_name="rbm-all"):
-    """A per-frame 'network': betas = features[..., 0:10], pose = features[..., 3:75] as [24,3],
-    trans = features[..., 0:3] (the RBM centroid)."""
-    layout = preset(layout_name)
-    size = feature_size(layout)
-
-    def const(name, values):
-        return helper.make_node("Constant", [], [name], value=helper.make_tensor(
-            name + "_v", TensorProto.INT64, [len(values)], values))
-
-    nodes = [const("s0", [0]), const("s3", [3]), const("s10", [10]), const("s75", [75]), const("ax", [2]),
-             const("shape", [0, 0, 24, 3]),
-             helper.make_node("Slice", ["features", "s3", "s75", "ax"], ["flat"]),
-             helper.make_node("Reshape", ["flat", "shape"], ["pose"]),
-             helper.make_node("Slice", ["features", "s0", "s10", "ax"], ["betas"]),
-             helper.make_node("Slice", ["features", "s0", "s3", "ax"], ["trans"])]
-    graph = helper.make_graph(
-        nodes, "tiny", [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["b", "t", size])],
-        [helper.make_tensor_value_info("betas", TensorProto.FLOAT, ["b", "t", 10]),
-         helper.make_tensor_value_info("pose", TensorProto.FLOAT, ["b", "t", 24, 3]),
-         helper.make_tensor_value_info("trans", TensorProto.FLOAT, ["b", "t", 3])])
-    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), str(path))
-    card = {"format": solver.CARD_FORMAT, "layout": layout_name, "sites": layout.names, "fps": 60.0,
-            "window": 40, "stride": 20, "feature_version": FEATURE_VERSION, "feature_size": size}
-    with open(solver.card_path(str(path)), "w") as fh:
-        json.dump(card, fh)
-    return str(path)
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +41,7 @@ def files(tmp_path_factory):
     write_c3d(cluster_markers(plates, LAYOUT), str(take))
     down = folder / "arms_down.c3d"
     write_c3d(cluster_markers(synthesize(body, phys, np.zeros(10), pose[::-1], trans), LAYOUT), str(down))
-    model = tiny_model(folder / "tiny.onnx")
+    model = per_frame_model(folder / "tiny.onnx", window=40, stride=20)
     return {"dir": folder, "take": str(take), "down": str(down), "model": model}
 
 

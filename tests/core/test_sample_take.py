@@ -12,7 +12,7 @@ from rbm_addon.exporters import read_motion_npz
 from rbm_addon.layout import preset
 from rbm_addon.readers import read_markers, read_tracks
 from rbm_addon.rotations import geodesic_angle
-from tests.core.test_cli import tiny_model
+from tests.stub_model import per_frame_model
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 TAKE = os.path.join(ROOT, "examples", "sample_take.c3d")
@@ -86,7 +86,7 @@ def test_plates_read_back_and_calibrate_to_the_true_offsets(truth):
 
 
 def test_solves_end_to_end_through_the_cli(tmp_path, capsys):
-    model = tiny_model(tmp_path / "tiny.onnx")
+    model = per_frame_model(tmp_path / "tiny.onnx", window=40, stride=20)
     out = tmp_path / "solved.npz"
     code = cli.main(["solve", TAKE, "--calibration-frame", "0", "--model", model, "-o", str(out)])
     assert code == 0, capsys.readouterr().err

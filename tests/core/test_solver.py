@@ -1,66 +1,14 @@
 """Solver: windowing, overlap blending, batching, resampling and model errors, on tiny ONNX models
 built here with onnx.helper (no torch in the core tests)."""
-import json
-
 import numpy as np
-import onnx
 import pytest
-from onnx import TensorProto, helper
 
 from rbm_addon import solver
 from rbm_addon.errors import RbmModelError
-from rbm_addon.features import FEATURE_VERSION, feature_size, normalize
-from rbm_addon.layout import preset
+from rbm_addon.features import FEATURE_VERSION, normalize
 from rbm_addon.rotations import axis_angle_to_matrix
 from rbm_addon.tracks import RigidBodyTracks
-
-LAYOUT = preset("rbm-all")
-F = feature_size(LAYOUT)  # 87
-
-
-def _const(name, values, dtype=TensorProto.INT64):
-    return helper.make_node("Constant", [], [name], value=helper.make_tensor(
-        name + "_v", dtype, [len(values)], values))
-
-
-def dummy_model(path, positional=False, window=120, stride=60, fps=60.0):
-    """A per-frame 'network': pose = features[..., 3:75] as [24,3], betas = features[..., 0:10],
-    trans = features[..., 0:3]; with ``positional`` trans is instead the 1-based frame index
-    inside the window (CumSum of ones), so the blend weights show in the output."""
-    nodes = [
-        _const("s0", [0]), _const("s3", [3]), _const("s10", [10]), _const("s75", [75]),
-        _const("ax", [2]), _const("shape", [0, 0, 24, 3]),
-        helper.make_node("Slice", ["features", "s3", "s75", "ax"], ["flat"]),
-        helper.make_node("Reshape", ["flat", "shape"], ["pose"]),
-        helper.make_node("Slice", ["features", "s0", "s10", "ax"], ["betas"]),
-    ]
-    if positional:
-        nodes += [
-            helper.make_node("Slice", ["features", "s0", "s3", "ax"], ["c"]),
-            helper.make_node("Mul", ["c", "zero"], ["z"]),
-            helper.make_node("Add", ["z", "one"], ["ones"]),
-            helper.make_node("Constant", [], ["tax"], value=helper.make_tensor("tax_v", TensorProto.INT64, [], [1])),
-            helper.make_node("CumSum", ["ones", "tax"], ["trans"]),
-        ]
-        inits = [helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0]),
-                 helper.make_tensor("one", TensorProto.FLOAT, [], [1.0])]
-    else:
-        nodes.append(helper.make_node("Slice", ["features", "s0", "s3", "ax"], ["trans"]))
-        inits = []
-    graph = helper.make_graph(
-        nodes, "dummy",
-        [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["batch", "time", F])],
-        [helper.make_tensor_value_info("betas", TensorProto.FLOAT, ["batch", "time", 10]),
-         helper.make_tensor_value_info("pose", TensorProto.FLOAT, ["batch", "time", 24, 3]),
-         helper.make_tensor_value_info("trans", TensorProto.FLOAT, ["batch", "time", 3])],
-        initializer=inits)
-    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), str(path))
-    card = {"format": solver.CARD_FORMAT, "layout": "rbm-all", "sites": LAYOUT.names, "fps": fps,
-            "window": window, "stride": stride, "feature_version": FEATURE_VERSION,
-            "feature_size": F}
-    with open(solver.card_path(str(path)), "w") as fh:
-        json.dump(card, fh)
-    return str(path)
+from tests.stub_model import F, LAYOUT, per_frame_model
 
 
 def random_tracks(frames, fps=60.0, seed=0):
@@ -82,7 +30,7 @@ def test_window_starts_cover_and_end_flush():
 
 def test_per_frame_model_is_reproduced_exactly(tmp_path):
     """Every window agrees on a per-frame model, so blending must return it frame for frame."""
-    path = dummy_model(tmp_path / "m.onnx")
+    path = per_frame_model(tmp_path / "m.onnx")
     tracks = random_tracks(437)  # 6 windows, the last one shifted to end flush
     feats = normalize(tracks, LAYOUT)
     out = solver.solve(tracks, path, threads=1)
@@ -95,7 +43,7 @@ def test_per_frame_model_is_reproduced_exactly(tmp_path):
 
 def test_overlap_blend_matches_hand_computed_raised_cosine(tmp_path):
     """T=180, windows [0,120) and [60,180): trans = in-window index, crossfaded over 60..119."""
-    path = dummy_model(tmp_path / "p.onnx", positional=True)
+    path = per_frame_model(tmp_path / "p.onnx", positional=True)
     out = solver.solve(random_tracks(180), path)
     t = np.arange(180.0)
     w1 = 0.5 - 0.5 * np.cos(np.pi * np.clip((t - 60 + 0.5) / 60, 0, 1))  # second window's rise
@@ -106,7 +54,7 @@ def test_overlap_blend_matches_hand_computed_raised_cosine(tmp_path):
 
 
 def test_many_windows_batch_and_short_take(tmp_path):
-    path = dummy_model(tmp_path / "m.onnx")
+    path = per_frame_model(tmp_path / "m.onnx")
     long = random_tracks(60 * (solver.BATCH_WINDOWS + 5))  # more windows than one batch
     assert solver.solve(long, path).num_frames == long.num_frames
     short = random_tracks(37)  # shorter than the window: one window of 37 frames
@@ -115,7 +63,7 @@ def test_many_windows_batch_and_short_take(tmp_path):
 
 
 def test_resamples_to_the_model_fps(tmp_path):
-    path = dummy_model(tmp_path / "m.onnx")
+    path = per_frame_model(tmp_path / "m.onnx")
     out = solver.solve(random_tracks(241, fps=120.0), path)
     assert out.fps == 60.0 and out.num_frames == 121
 
@@ -125,7 +73,7 @@ def test_missing_corrupt_and_cardless_models(tmp_path):
         solver.solve(random_tracks(10), tmp_path / "absent.onnx")
     bad = tmp_path / "bad.onnx"
     bad.write_bytes(b"not an onnx file")
-    good = dummy_model(tmp_path / "good.onnx")
+    good = per_frame_model(tmp_path / "good.onnx")
     with open(solver.card_path(good)) as fh:
         card = fh.read()
     (tmp_path / "bad.json").write_text(card)

@@ -165,7 +165,6 @@ def _dof_rotation(skeleton, dofs, values):
 def forward_kinematics(skeleton: AsfSkeleton, channels: dict):
     """(names, parents, rotations [T,J,3,3], positions [T,J,3]) for AMC channels (see module doc)."""
     root = channels["root"]
-    t = root.shape[0]
     ro = skeleton.root_order
     pos_cols = [ro.index(c) for c in ("tx", "ty", "tz")]
     rot_dofs = [c for c in ro if c in _ROT_DOFS]
