@@ -10,10 +10,16 @@ def _is_user_armature(_settings, obj):
     return obj.type == 'ARMATURE' and "rbm_body_source" not in obj
 
 
+# A PointerProperty with a poll callback makes the bpy 4.2 module crash (SIGSEGV) when the
+# process exits, even after unregistering (measured with bpy 4.2.23; 4.5.17 and 5.0.1 are fine).
+# There the picker lists every object; rbm.retarget still refuses anything but a user armature.
+_TARGET_POLL = {"poll": _is_user_armature} if bpy.app.version >= (4, 5, 0) else {}
+
+
 class RbmSceneSettings(bpy.types.PropertyGroup):
     model: StringProperty(name="Model", subtype='FILE_PATH', default="",
                           description="ONNX regressor with its .json card (empty: the shipped RBM-All model)")
-    target: PointerProperty(type=bpy.types.Object, name="Target", poll=_is_user_armature,
+    target: PointerProperty(type=bpy.types.Object, name="Target", **_TARGET_POLL,
                             description="Your armature to retarget the solved motion onto")
     mapping: EnumProperty(name="Mapping", items=MAPPINGS, default='rigify',
                           description="How the SMPL joints map onto the target's bones")
