@@ -83,12 +83,13 @@ def test_deterministic_and_dropout_masks(body, tmp_path):
 def test_split_by_performer(monkeypatch):
     from training import motion
 
-    files = ["x/08_01.bvh", "x/07_01.bvh", "x/HDM_mm_a.amc", "x/HDM_bd_a.amc"]
+    files = ["x/06_01.bvh", "x/07_01.bvh", "x/HDM_mm_a.amc", "x/HDM_bd_a.amc"]
     monkeypatch.setattr(motion, "find_motion_files", lambda folder: files)
     monkeypatch.setattr(motion, "load_motion", lambda p, body=None: toy(130, 0))
     tr, val = train.load_corpus({"motion_dir": "x"})
     performers = {motion.performer_of(f) for f in files}
     held_out = performers & set(motion.VALIDATION_PERFORMERS)
-    assert held_out  # at least one CMU subject and one HDM05 actor are held out (issue 5)
+    # at least one CMU subject and one HDM05 actor are held out (issue 5)
+    assert {p.split(":")[0] for p in held_out} == {"cmu", "hdm05"}
     assert {i.performer for i in val} == held_out
     assert {i.performer for i in tr} == performers - held_out
