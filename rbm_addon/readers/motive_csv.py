@@ -17,6 +17,7 @@ from ..errors import RbmInputError
 from ..rotations import euler_to_matrix, matrix_to_quat, quat_normalize
 from ..tracks import MarkerTracks, RigidBodyTracks, convert_up_axis
 from . import units as _units
+from .tables import numeric_table
 
 _BODY_TYPES = ("rigid body", "bone")
 DEFAULT_UP = "Y"
@@ -24,21 +25,6 @@ DEFAULT_UP = "Y"
 
 def _split(line: str) -> list:
     return [c.strip().strip('"') for c in line.rstrip("\r\n").split(",")]
-
-
-def _cells_to_array(lines: list, ncols: int, source: str, first_line: int) -> np.ndarray:
-    out = np.full((len(lines), ncols), np.nan)
-    for k, line in enumerate(lines):
-        cells = line.rstrip("\r\n").split(",")[:ncols]
-        for j, c in enumerate(cells):
-            c = c.strip()
-            if c:
-                try:
-                    out[k, j] = float(c)
-                except ValueError:
-                    raise RbmInputError(f"{source}: line {first_line + k}: column {j + 1} holds "
-                                        f"{c[:20]!r}, not a number") from None
-    return out
 
 
 def read_motive(data: bytes, source: str, up_axis=None, units=None):
@@ -71,7 +57,7 @@ def read_motive(data: bytes, source: str, up_axis=None, units=None):
     if not body_lines:
         raise RbmInputError(f"{source}: the file holds no frames (only the header); export the "
                             f"take with its rigid bodies or markers")
-    vals = _cells_to_array(body_lines, ncols, source, axis_at + 2)
+    vals = numeric_table(body_lines, ncols, ",", source, axis_at + 2)
     frames = vals[:, 0]
     if not np.isfinite(frames).all():
         raise RbmInputError(f"{source}: a data line has no frame number in column 1")

@@ -16,6 +16,7 @@ from ..errors import RbmInputError
 from ..rotations import euler_to_matrix, matrix_to_quat
 from ..tracks import RigidBodyTracks, convert_up_axis
 from . import units as _units
+from .tables import numeric_table
 
 DEFAULT_UP = "Z"
 _BLOCK = ["X", "Y", "Z", "ROLL", "PITCH", "YAW", "RESIDUAL"] + [f"ROT[{i}]" for i in range(9)]
@@ -56,16 +57,7 @@ def read_qualisys(data: bytes, source: str, up_axis=None, units=None) -> RigidBo
     if not body:
         raise RbmInputError(f"{source}: the file holds no frames")
     ncols = len(cols)
-    vals = np.full((len(body), ncols), np.nan)
-    for k, line in enumerate(body):
-        for j, c in enumerate(line.split("\t")[:ncols]):
-            c = c.strip()
-            if c:
-                try:
-                    vals[k, j] = float(c)
-                except ValueError:
-                    raise RbmInputError(f"{source}: line {col_at + k + 2}: column {j + 1} holds "
-                                        f"{c[:20]!r}, not a number") from None
+    vals = numeric_table(body, ncols, "\t", source, col_at + 2)
     scale = _units.override(units, source) or 1e-3                # QTM exports millimetres
     pos, quat, valid, res, layout = [], [], [], [], None
     for j in starts:

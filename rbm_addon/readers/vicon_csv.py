@@ -23,6 +23,7 @@ from ..errors import RbmInputError
 from ..rotations import axis_angle_to_quat, euler_to_matrix, matrix_to_quat, quat_normalize
 from ..tracks import RigidBodyTracks, convert_up_axis
 from . import units as _units
+from .tables import numeric_table
 
 SECTIONS = ("Objects", "Segments")
 DEFAULT_UP = "Z"
@@ -68,16 +69,7 @@ def read_vicon(data: bytes, source: str, up_axis=None, rotation=None, units=None
         body.append(line)
     if not body:
         raise RbmInputError(f"{source}: the {section} section holds no frames")
-    vals = np.full((len(body), ncols), np.nan)
-    for k, line in enumerate(body):
-        for j, c in enumerate(line.split(",")[:ncols]):
-            c = c.strip()
-            if c:
-                try:
-                    vals[k, j] = float(c)
-                except ValueError:
-                    raise RbmInputError(f"{source}: line {k + 6}: column {j + 1} holds {c[:20]!r}, "
-                                        f"not a number") from None
+    vals = numeric_table(body, ncols, ",", source, 6)
     mode = (rotation or "helical").strip().upper()
     if mode != "HELICAL" and (len(mode) != 3 or set(mode) - set("XYZ")):
         raise RbmInputError(f"{source}: rotation={rotation!r}: use 'helical' or an Euler order like 'XYZ'")
