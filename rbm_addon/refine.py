@@ -25,12 +25,14 @@ every residual but not in the Jacobian.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from .body import JOINT_NAMES, NUM_JOINTS
 from .errors import RbmInputError
+from .pose_prior import HINGES as _HINGES
+from .pose_prior import add_prior_terms
 from .rotations import (axis_angle_to_quat, quat_conjugate, quat_continuous, quat_multiply,
                         quat_normalize, quat_to_axis_angle, quat_to_matrix)
 from .synthesis import plate_poses
@@ -40,9 +42,6 @@ CHUNK_FRAMES = 256
 BETA_FRAMES = 128
 MAX_STEP_RAD = 0.5
 MAX_STEP_M = 0.2
-# (joint, axis, sign): sign * θ[axis] > limit is hyperextension (knee flexes about +x; the left
-# elbow about -y, the right about +y, in SMPL's T-pose frame).
-_HINGES = ((4, 0, -1.0), (5, 0, -1.0), (18, 1, 1.0), (19, 1, -1.0))
 _NET_BETAS = 10
 
 
@@ -71,13 +70,16 @@ class RefineWeights:
     limit_margin_deg: float = 5.0
     smooth_hz: float = 12.0
     betas: float = 0.3
+    plate_sigma: dict = field(default_factory=dict)
+    anatomy: float = 1.0
+    anatomy_within: float = 1.0
     beta_iterations: int = 2
 
     def check(self):
         if self.loss not in ("cauchy", "huber"):
             raise RbmInputError(f"refine: loss {self.loss!r} must be 'cauchy' or 'huber'")
         bad = [k for k, v in asdict(self).items()
-               if k not in ("loss", "beta_iterations", "betas", "smooth_hz")
+               if k not in ("loss", "beta_iterations", "betas", "smooth_hz", "plate_sigma", "anatomy", "anatomy_within")
                and not (isinstance(v, (int, float)) and v > 0)]
         if bad or min(self.betas, self.beta_iterations, self.smooth_hz) < 0:
             raise RbmInputError(f"refine: weights {bad or ['betas', 'beta_iterations', 'smooth_hz']} "
@@ -397,8 +399,12 @@ def plate_residuals(state, obs_rot, obs_pos):
     return r_pos, r_rot
 
 
-def _sigmas(w, fps):
-    return dict(pos=w.position_mm / 1000.0, rot=math.radians(w.rotation_deg),
+def _sigmas(w, fps, layout):
+    """σ of every term in SI units; ``pos`` / ``rot`` [N]: each plate's, in ``layout`` order."""
+    per_plate = [w.plate_sigma.get(site.segment, (w.position_mm, w.rotation_deg)) for site in layout.sites]
+    return dict(pos=np.array([mm for mm, _ in per_plate]) / 1000.0,
+                rot=np.radians([deg for _, deg in per_plate]),
+                anatomy=w.anatomy, within=w.anatomy_within,
                 prior=math.radians(w.prior_deg), prior_free=math.radians(w.prior_free_deg),
                 limit=math.radians(w.limit_deg),
                 margin=math.radians(w.limit_margin_deg),
@@ -448,11 +454,14 @@ def _rotation_pull(H, g, quat, target, active, sigma):
         g[:, sl] += grd[:, a]
 
 
-def _joint_terms(H, g, pose, net_quat, active, pinned, sig):
+def _joint_terms(H, g, pose, net_quat, active, pinned, sig, take_mean=None):
     """Prior (closeness to the network; ``pinned`` [A]: the joint carries a plate's segment)
     and hinge limits, on every fitted joint, in place."""
     _rotation_pull(H, g, axis_angle_to_quat(pose), net_quat, active,
                    np.where(pinned, sig["prior"], sig["prior_free"]))
+    if sig["anatomy"] or sig["within"]:
+        add_prior_terms(H, g, pose, active, sig["anatomy"], right_jacobian_inverse, take_mean,
+                        sig["within"])
     for joint, axis, sign in _HINGES:
         if joint not in active:
             continue
@@ -469,7 +478,8 @@ def _plate_terms(problem, H, g, state, jac, obs, valid, sig, scale, loss):
     """Σ over fitted plates of w·AᵀA and −w·Aᵀr (IRLS), in place; returns the weights [T,N],
     the weighted Jacobian rows [T,6U,n] and residuals [T,6U] of the U fitted plates."""
     r_pos, r_rot = plate_residuals(state, *obs)
-    norm = np.sqrt(np.sum((r_pos / sig["pos"]) ** 2, -1) + np.sum((r_rot / sig["rot"]) ** 2, -1))
+    norm = np.sqrt(np.sum((r_pos / sig["pos"][:, None]) ** 2, -1)
+                   + np.sum((r_rot / sig["rot"][:, None]) ** 2, -1))
     weight = _robust(norm, scale, loss) * valid
     t = weight.shape[0]
     rows = np.zeros((t, 6 * len(problem.used), problem.num_unknowns))
@@ -480,9 +490,9 @@ def _plate_terms(problem, H, g, state, jac, obs, valid, sig, scale, loss):
         jrot, jpos = jac[i]
         dlog = dlogs[:, k]
         sw = np.sqrt(weight[:, i])[:, None, None]
-        a = np.concatenate([jpos / sig["pos"], (dlog @ jrot) / sig["rot"]], axis=1) * sw
-        res[:, 6 * k:6 * k + 6] = np.concatenate([r_pos[:, i] / sig["pos"],
-                                                  r_rot[:, i] / sig["rot"]], axis=1) * sw[..., 0]
+        a = np.concatenate([jpos / sig["pos"][i], (dlog @ jrot) / sig["rot"][i]], axis=1) * sw
+        res[:, 6 * k:6 * k + 6] = np.concatenate([r_pos[:, i] / sig["pos"][i],
+                                                  r_rot[:, i] / sig["rot"][i]], axis=1) * sw[..., 0]
         for ia, ca, na in problem.runs[i]:
             rows[:, 6 * k:6 * k + 6, ca:ca + na] = a[:, :, ia:ia + na]
     # AᵀA in single precision (half the time of the biggest product; a Gauss-Newton step does not
@@ -550,12 +560,13 @@ def _beta_step(problem, betas, pose, trans, obs, valid, net_quat, pinned, sig, s
     H = np.zeros((len(pick), n, n))
     g = np.zeros((len(pick), n))
     weight, rows, res = _plate_terms(problem, H, g, st, jac, (o_rot, o_pos), v, sig, scale, loss)
-    _joint_terms(H, g, pose[pick], net_quat[pick], problem.active, pinned, sig)
+    _joint_terms(H, g, pose[pick], net_quat[pick], problem.active, pinned, sig,
+                 pose[seen].mean(axis=0))
     sw = np.sqrt(weight[:, used])[..., None]
 
     def weighted(b):
         r_pos, r_rot = plate_residuals(problem.forward(b, pose[pick], trans[pick]), o_rot, o_pos)
-        r = np.concatenate([r_pos / sig["pos"], r_rot / sig["rot"]], axis=-1)[:, used] * sw
+        r = np.concatenate([r_pos / sig["pos"][:, None], r_rot / sig["rot"][:, None]], axis=-1)[:, used] * sw
         return r.reshape(len(pick), -1)
 
     h = 1e-4
@@ -601,7 +612,7 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
         free[frames - after:] = False
     used = [i for i in range(len(layout)) if valid[free, i].any()]
     problem = PlateProblem(body, layout, binding, used=used)
-    sig = _sigmas(w, motion.fps)
+    sig = _sigmas(w, motion.fps, layout)
     active = problem.active
     segments = {JOINT_NAMES.index(layout.sites[i].segment) for i in used}
     pinned = np.array([j in segments for j in active])
@@ -616,6 +627,7 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
         shaped = body.shaped_vertices(betas, problem.binding.ring_ids)[0]
         rest = body.rest_joints(betas)[0]
         new_pose, new_trans = pose.copy(), trans.copy()
+        take_mean = pose[free].mean(axis=0)
         for s in range(0, frames, CHUNK_FRAMES):
             e = min(frames, s + CHUNK_FRAMES)
             sel = np.nonzero(free[s:e])[0] + s
@@ -627,7 +639,7 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
             g = np.zeros((len(sel), n))
             _plate_terms(problem, H, g, st, jac, (obs_rot[sel], obs_pos[sel]), valid[sel], sig,
                          scale, w.loss)
-            _joint_terms(H, g, pose[sel], net_quat[sel], active, pinned, sig)
+            _joint_terms(H, g, pose[sel], net_quat[sel], active, pinned, sig, take_mean)
             delta = np.linalg.solve(H, g[..., None])[..., 0]
             new_pose[sel], new_trans[sel] = _apply_step(pose[sel], trans[sel], delta, active)
             say((it + e / frames) / (iterations + 1), f"refine: iteration {it + 1}/{iterations}, "

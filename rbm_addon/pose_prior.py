@@ -1,0 +1,85 @@
+"""The anatomical pose prior of refinement (docs/refine.md): Gaussians on the local rotation
+vectors of the joint groups the plates barely tell apart, and near-hinge knees and elbows.
+Learned from the training performers only by ``training/pose_prior.py``, stored in
+``rbm_addon/data/pose_prior.npz``; this module only reads it and adds its terms to the
+per-frame normal equations of :func:`rbm_addon.refine.refine`.
+"""
+from __future__ import annotations
+
+import functools
+import os
+
+import numpy as np
+
+from .body import JOINT_NAMES
+from .errors import RbmInputError
+
+PRIOR_PATH = os.path.join(os.path.dirname(__file__), "data", "pose_prior.npz")
+_J = {name: i for i, name in enumerate(JOINT_NAMES)}
+# Joint groups with one Gaussian each on their concatenated local rotation vectors.
+GROUPS = {
+    "spine": (_J["spine1"], _J["spine2"], _J["spine3"]),
+    "neck_head": (_J["neck"], _J["head"]),
+    "left_collar": (_J["left_collar"],),
+    "right_collar": (_J["right_collar"],),
+}
+# (joint, flexion axis, sign): knees flex about +x, the left elbow about −y, the right about +y
+# (SMPL T-pose frame); sign · θ[axis] > 0 is hyperextension.
+HINGES = ((_J["left_knee"], 0, -1.0), (_J["right_knee"], 0, -1.0),
+          (_J["left_elbow"], 1, 1.0), (_J["right_elbow"], 1, -1.0))
+
+
+@functools.lru_cache(maxsize=4)
+def load_prior(path=PRIOR_PATH) -> dict:
+    """{group: (joints, mean [3k], precision [3k,3k], within-take precision [3k,3k])} and
+    ``hinge_sigma`` [4,2] (rad) of the npz."""
+    try:
+        with np.load(path) as data:
+            groups = {name: (joints, data[f"{name}_mean"], data[f"{name}_precision"],
+                             data[f"{name}_within_precision"]) for name, joints in GROUPS.items()}
+            return {"groups": groups, "hinge_sigma": data["hinge_sigma"]}
+    except (OSError, KeyError, ValueError) as exc:
+        raise RbmInputError(f"{path}: not a pose prior ({exc}); regenerate it with "
+                            "python -m training.pose_prior") from exc
+
+
+def _add_gaussian(H, g, pose, joints, col, mean, precision, jr_inv):
+    """½ (z − mean)ᵀ P (z − mean) of the joints' concatenated rotation vectors z: Gauss-Newton
+    terms in place (mean [3k] or [T,3k])."""
+    jac = jr_inv(pose[:, list(joints)])                                          # [T,k,3,3]
+    r = pose[:, list(joints)].reshape(len(pose), -1) - mean                      # [T,3k]
+    for a, ja in enumerate(joints):
+        sa = slice(col[ja], col[ja] + 3)
+        pr = r @ precision[3 * a:3 * a + 3].T                                    # [T,3]
+        g[:, sa] -= np.einsum("tji,tj->ti", jac[:, a], pr)
+        for b, jb in enumerate(joints):
+            sb = slice(col[jb], col[jb] + 3)
+            H[:, sa, sb] += np.swapaxes(jac[:, a], 1, 2) @ precision[3 * a:3 * a + 3, 3 * b:3 * b + 3] @ jac[:, b]
+
+
+def add_prior_terms(H, g, pose, active, scale, jr_inv, take_mean=None, within=0.0, prior=None):
+    """The prior's energy added to the per-frame normal equations ``H`` [T,n,n], ``g`` [T,n]
+    (unknowns: translation, then 3 per ``active`` joint), in place, for the groups whose joints
+    are all fitted and the fitted hinges: ``scale`` × (each group's Gaussian over the training
+    frames, and the hinges' off-axis terms) + ``within`` × (each group's Gaussian of a frame's
+    deviation from ``take_mean`` [24,3], the take's current mean, with the covariance of
+    deviations from their take's mean in training). ``pose`` [T,24,3] local rotation vectors;
+    ``jr_inv(θ)``: d log(exp(θ) exp(δ)) / dδ."""
+    prior = load_prior() if prior is None else prior
+    col = {j: 3 + 3 * a for a, j in enumerate(active)}
+    for joints, mean, precision, within_precision in prior["groups"].values():
+        if not all(j in col for j in joints):
+            continue
+        if scale:
+            _add_gaussian(H, g, pose, joints, col, mean, scale * precision, jr_inv)
+        if within and take_mean is not None:
+            _add_gaussian(H, g, pose, joints, col, take_mean[list(joints)].reshape(-1),
+                          within * within_precision, jr_inv)
+    for (joint, axis, _), sigma in zip(HINGES, prior["hinge_sigma"]):
+        if joint not in col or not scale:
+            continue
+        off = [k for k in range(3) if k != axis]
+        sl = slice(col[joint], col[joint] + 3)
+        rows = jr_inv(pose[:, joint])[:, off, :] * (np.sqrt(scale) / sigma)[None, :, None]   # [T,2,3]
+        H[:, sl, sl] += np.swapaxes(rows, 1, 2) @ rows
+        g[:, sl] -= np.einsum("tki,tk->ti", rows, pose[:, joint, off] * (np.sqrt(scale) / sigma))
