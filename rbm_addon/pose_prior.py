@@ -57,29 +57,34 @@ def _add_gaussian(H, g, pose, joints, col, mean, precision, jr_inv):
             H[:, sa, sb] += np.swapaxes(jac[:, a], 1, 2) @ precision[3 * a:3 * a + 3, 3 * b:3 * b + 3] @ jac[:, b]
 
 
-def add_prior_terms(H, g, pose, active, scale, jr_inv, take_mean=None, within=0.0, prior=None):
+def add_prior_terms(H, g, pose, active, jr_inv, take_mean=None, *, hinge=1.0, groups=1.0,
+                    within=1.0, prior=None):
     """The prior's energy added to the per-frame normal equations ``H`` [T,n,n], ``g`` [T,n]
-    (unknowns: translation, then 3 per ``active`` joint), in place, for the groups whose joints
-    are all fitted and the fitted hinges: ``scale`` × (each group's Gaussian over the training
-    frames, and the hinges' off-axis terms) + ``within`` × (each group's Gaussian of a frame's
-    deviation from ``take_mean`` [24,3], the take's current mean, with the covariance of
-    deviations from their take's mean in training). ``pose`` [T,24,3] local rotation vectors;
-    ``jr_inv(θ)``: d log(exp(θ) exp(δ)) / dδ."""
+    (unknowns: translation, then 3 per ``active`` joint), in place; each term with its learned
+    σ times a factor (0: the term is off): ``hinge``, the off-axis components of each fitted
+    knee and elbow; ``groups``, the Gaussian of each group whose joints are all fitted (over all
+    training frames); ``within``, the Gaussian of a frame's deviation from ``take_mean`` [24,3]
+    (the take's current mean), with the covariance of the training frames' deviations from their
+    take's mean. ``pose`` [T,24,3] local rotation vectors; ``jr_inv(θ)``: d log(exp(θ) exp(δ)) / dδ."""
+    if not (hinge or groups or within):
+        return
     prior = load_prior() if prior is None else prior
     col = {j: 3 + 3 * a for a, j in enumerate(active)}
     for joints, mean, precision, within_precision in prior["groups"].values():
         if not all(j in col for j in joints):
             continue
-        if scale:
-            _add_gaussian(H, g, pose, joints, col, mean, scale * precision, jr_inv)
+        if groups:
+            _add_gaussian(H, g, pose, joints, col, mean, precision / groups ** 2, jr_inv)
         if within and take_mean is not None:
             _add_gaussian(H, g, pose, joints, col, take_mean[list(joints)].reshape(-1),
-                          within * within_precision, jr_inv)
+                          within_precision / within ** 2, jr_inv)
+    if not hinge:
+        return
     for (joint, axis, _), sigma in zip(HINGES, prior["hinge_sigma"]):
-        if joint not in col or not scale:
+        if joint not in col:
             continue
         off = [k for k in range(3) if k != axis]
         sl = slice(col[joint], col[joint] + 3)
-        rows = jr_inv(pose[:, joint])[:, off, :] * (np.sqrt(scale) / sigma)[None, :, None]   # [T,2,3]
+        rows = jr_inv(pose[:, joint])[:, off, :] / (hinge * sigma)[None, :, None]       # [T,2,3]
         H[:, sl, sl] += np.swapaxes(rows, 1, 2) @ rows
-        g[:, sl] -= np.einsum("tki,tk->ti", rows, pose[:, joint, off] * (np.sqrt(scale) / sigma))
+        g[:, sl] -= np.einsum("tki,tk->ti", rows, pose[:, joint, off] / (hinge * sigma))

@@ -40,27 +40,47 @@ from .tracks import SmplMotion
 
 CHUNK_FRAMES = 256
 BETA_FRAMES = 128
-MAX_STEP_RAD = 0.5
+MAX_STEP_RAD = 1.5   # per joint and iteration: a network 120° off is fixed in 3 iterations
 MAX_STEP_M = 0.2
 _NET_BETAS = 10
+
+
+# σ (mm, degrees, per component) of the plates on each segment, by how far soft tissue moves a
+# skin-mounted cluster on it (largest on the thigh and upper arm, least on the bony head, hands
+# and feet: docs/capture.md cites the literature; docs/refine.md).
+SOFT_TISSUE_CLASSES = {
+    "thigh_upper_arm": (("left_hip", "right_hip", "left_shoulder", "right_shoulder"), (6.0, 5.0)),
+    "shin_forearm_chest": (("left_knee", "right_knee", "left_elbow", "right_elbow", "spine3"), (4.0, 3.0)),
+    "head_hand_foot": (("head", "left_wrist", "right_wrist", "left_ankle", "right_ankle"), (3.0, 2.5)),
+}
+
+
+def _default_plate_sigma():
+    return {seg: sigma for segments, sigma in SOFT_TISSUE_CLASSES.values() for seg in segments}
 
 
 @dataclass
 class RefineWeights:
     """Scales (σ) of every term; a residual enters the objective as (r / σ)².
 
-    ``position_mm`` / ``rotation_deg``: plate residuals; ``loss`` ``"cauchy"`` or ``"huber"``
+    ``plate_sigma``: {segment joint name: (mm, degrees)} of the plates on that segment (default
+    :data:`SOFT_TISSUE_CLASSES`); ``position_mm`` / ``rotation_deg``: those of a plate on any other
+    segment; ``loss`` ``"cauchy"`` or ``"huber"``
     on each plate's normalised residual norm, knee ``loss_scale`` (σ units), started
     ``loss_anneal`` times wider and narrowed geometrically to it by the last iteration; ``prior_deg`` / ``prior_free_deg``: closeness
     to the network of a fitted joint that carries a plate's segment, and of one that does not
     (pelvis, spine split, neck, collars: the plates barely tell them apart); ``limit_deg``: hyperextension of knees and elbows beyond
-    ``limit_margin_deg``; ``smooth_hz``: the temporal step after each iteration, an acceleration-penalised
+    ``limit_margin_deg``; the anatomical prior learned from the training performers
+    (:mod:`pose_prior`), each a factor on its learned σ (0: off): ``hinge``, off-axis turns of
+    knees and elbows; ``anatomy``, each joint group's Gaussian; ``anatomy_within``, a frame's
+    deviation from the take's mean; ``smooth_hz``: the temporal step after each iteration, an acceleration-penalised
     smoother (:func:`smooth`) of the fitted joints and the translation, gain ½ at this
     frequency (0: none); ``betas``: σ of the shape prior (0 keeps β); ``beta_iterations``: β updates.
     """
 
     position_mm: float = 4.0
     rotation_deg: float = 3.0
+    plate_sigma: dict = field(default_factory=_default_plate_sigma)
     loss: str = "cauchy"
     loss_scale: float = 3.0
     loss_anneal: float = 8.0
@@ -68,22 +88,26 @@ class RefineWeights:
     prior_free_deg: float = 15.0
     limit_deg: float = 1.0
     limit_margin_deg: float = 5.0
+    hinge: float = 1.0
+    anatomy: float = 3.0
+    anatomy_within: float = 4.0
     smooth_hz: float = 12.0
     betas: float = 0.3
-    plate_sigma: dict = field(default_factory=dict)
-    anatomy: float = 1.0
-    anatomy_within: float = 1.0
     beta_iterations: int = 2
 
     def check(self):
         if self.loss not in ("cauchy", "huber"):
             raise RbmInputError(f"refine: loss {self.loss!r} must be 'cauchy' or 'huber'")
+        may_be_zero = ("beta_iterations", "betas", "smooth_hz", "hinge", "anatomy", "anatomy_within")
         bad = [k for k, v in asdict(self).items()
-               if k not in ("loss", "beta_iterations", "betas", "smooth_hz", "plate_sigma", "anatomy", "anatomy_within")
+               if k not in ("loss", "plate_sigma") + may_be_zero
                and not (isinstance(v, (int, float)) and v > 0)]
-        if bad or min(self.betas, self.beta_iterations, self.smooth_hz) < 0:
-            raise RbmInputError(f"refine: weights {bad or ['betas', 'beta_iterations', 'smooth_hz']} "
-                                "must be positive numbers (betas, beta_iterations, smooth_hz may be 0)")
+        bad += [k for k in may_be_zero if not getattr(self, k) >= 0]
+        bad += [f"plate_sigma[{k!r}]" for k, v in self.plate_sigma.items()
+                if not (len(v) == 2 and all(isinstance(x, (int, float)) and x > 0 for x in v))]
+        if bad:
+            raise RbmInputError(f"refine: weights {bad} must be positive numbers ({', '.join(may_be_zero)} "
+                                "may be 0; plate_sigma maps a segment to (mm, degrees))")
 
 
 DEFAULT_ITERATIONS = 3
@@ -404,7 +428,7 @@ def _sigmas(w, fps, layout):
     per_plate = [w.plate_sigma.get(site.segment, (w.position_mm, w.rotation_deg)) for site in layout.sites]
     return dict(pos=np.array([mm for mm, _ in per_plate]) / 1000.0,
                 rot=np.radians([deg for _, deg in per_plate]),
-                anatomy=w.anatomy, within=w.anatomy_within,
+                prior_scales=dict(hinge=w.hinge, groups=w.anatomy, within=w.anatomy_within),
                 prior=math.radians(w.prior_deg), prior_free=math.radians(w.prior_free_deg),
                 limit=math.radians(w.limit_deg),
                 margin=math.radians(w.limit_margin_deg),
@@ -459,9 +483,7 @@ def _joint_terms(H, g, pose, net_quat, active, pinned, sig, take_mean=None):
     and hinge limits, on every fitted joint, in place."""
     _rotation_pull(H, g, axis_angle_to_quat(pose), net_quat, active,
                    np.where(pinned, sig["prior"], sig["prior_free"]))
-    if sig["anatomy"] or sig["within"]:
-        add_prior_terms(H, g, pose, active, sig["anatomy"], right_jacobian_inverse, take_mean,
-                        sig["within"])
+    add_prior_terms(H, g, pose, active, right_jacobian_inverse, take_mean, **sig["prior_scales"])
     for joint, axis, sign in _HINGES:
         if joint not in active:
             continue
