@@ -43,20 +43,6 @@ def load_prior(path=PRIOR_PATH) -> dict:
                             "python -m training.pose_prior") from exc
 
 
-def _add_gaussian(H, g, pose, joints, col, mean, precision, jr_inv):
-    """½ (z − mean)ᵀ P (z − mean) of the joints' concatenated rotation vectors z: Gauss-Newton
-    terms in place (mean [3k] or [T,3k])."""
-    jac = jr_inv(pose[:, list(joints)])                                          # [T,k,3,3]
-    r = pose[:, list(joints)].reshape(len(pose), -1) - mean                      # [T,3k]
-    for a, ja in enumerate(joints):
-        sa = slice(col[ja], col[ja] + 3)
-        pr = r @ precision[3 * a:3 * a + 3].T                                    # [T,3]
-        g[:, sa] -= np.einsum("tji,tj->ti", jac[:, a], pr)
-        for b, jb in enumerate(joints):
-            sb = slice(col[jb], col[jb] + 3)
-            H[:, sa, sb] += np.swapaxes(jac[:, a], 1, 2) @ precision[3 * a:3 * a + 3, 3 * b:3 * b + 3] @ jac[:, b]
-
-
 def add_prior_terms(H, g, pose, active, jr_inv, take_mean=None, *, hinge=1.0, groups=1.0,
                     within=1.0, prior=None):
     """The prior's energy added to the per-frame normal equations ``H`` [T,n,n], ``g`` [T,n]
@@ -70,21 +56,40 @@ def add_prior_terms(H, g, pose, active, jr_inv, take_mean=None, *, hinge=1.0, gr
         return
     prior = load_prior() if prior is None else prior
     col = {j: 3 + 3 * a for a, j in enumerate(active)}
-    for joints, mean, precision, within_precision in prior["groups"].values():
-        if not all(j in col for j in joints):
-            continue
-        if groups:
-            _add_gaussian(H, g, pose, joints, col, mean, precision / groups ** 2, jr_inv)
-        if within and take_mean is not None:
-            _add_gaussian(H, g, pose, joints, col, take_mean[list(joints)].reshape(-1),
-                          within_precision / within ** 2, jr_inv)
-    if not hinge:
+    fitted = [grp for grp in prior["groups"].values() if all(j in col for j in grp[0])
+              and (groups or (within and take_mean is not None))]
+    hinges = [(joint, axis, sigma) for (joint, axis, _), sigma in zip(HINGES, prior["hinge_sigma"])
+              if joint in col and hinge]
+    needed = sorted({j for grp in fitted for j in grp[0]} | {j for j, _, _ in hinges})
+    if not needed:
         return
-    for (joint, axis, _), sigma in zip(HINGES, prior["hinge_sigma"]):
-        if joint not in col:
-            continue
+    jr = dict(zip(needed, np.moveaxis(jr_inv(pose[:, needed]), 1, 0)))          # J_r⁻¹(θ_j) [T,3,3]
+    for joints, mean, precision, within_precision in fitted:
+        joints = list(joints)
+        cols = np.concatenate([np.arange(col[j], col[j] + 3) for j in joints])
+        if np.all(np.diff(cols) == 1):                  # a run of columns (depth-first order)
+            flat = square = slice(cols[0], cols[-1] + 1)
+        else:
+            flat, square = cols, cols[:, None]
+        # ½ Σ (z − m)ᵀ P (z − m) over the group's terms, z the concatenated rotation vectors,
+        # dz/dδ = blockdiag(J_r⁻¹(θ_j)).
+        z = pose[:, joints].reshape(len(pose), -1)
+        p = np.zeros_like(precision)
+        pr = np.zeros_like(z)
+        if groups:
+            p += precision / groups ** 2
+            pr += (z - mean) @ precision.T / groups ** 2
+        if within and take_mean is not None:
+            p += within_precision / within ** 2
+            pr += (z - take_mean[joints].reshape(-1)) @ within_precision.T / within ** 2
+        jac = np.zeros((len(pose), len(cols), len(cols)))
+        for n, j in enumerate(joints):
+            jac[:, 3 * n:3 * n + 3, 3 * n:3 * n + 3] = jr[j]
+        g[:, flat] -= np.einsum("tji,tj->ti", jac, pr)
+        H[:, square, flat] += np.swapaxes(jac, 1, 2) @ (p @ jac)
+    for joint, axis, sigma in hinges:
         off = [k for k in range(3) if k != axis]
         sl = slice(col[joint], col[joint] + 3)
-        rows = jr_inv(pose[:, joint])[:, off, :] / (hinge * sigma)[None, :, None]       # [T,2,3]
+        rows = jr[joint][:, off, :] / (hinge * sigma)[None, :, None]             # [T,2,3]
         H[:, sl, sl] += np.swapaxes(rows, 1, 2) @ rows
         g[:, sl] -= np.einsum("tki,tk->ti", rows, pose[:, joint, off] / (hinge * sigma))
