@@ -11,9 +11,12 @@ from training.motion import load_motion, read_source
 from training.motion.cache import cache_path
 from training.motion.to_smpl import TARGET_FPS, mapped_source_joints, smpl_joints, to_smpl
 
+# Bones whose both ends the skeletons define alike: they follow the source's directions exactly.
 LIMBS = [(f"{s}_{a}", f"{s}_{b}") for s in ("left", "right") for a, b in (
-    ("hip", "knee"), ("knee", "ankle"), ("ankle", "foot"), ("shoulder", "elbow"),
-    ("elbow", "wrist"), ("collar", "shoulder"))]
+    ("knee", "ankle"), ("ankle", "foot"), ("elbow", "wrist"))]
+# Bones aimed from SMPL's own joint at the source's next one (to_smpl.AIMED): near the source's.
+AIMED = [(f"{s}_{a}", f"{s}_{b}") for s in ("left", "right") for a, b in (
+    ("hip", "knee"), ("shoulder", "elbow"))]
 FILES = ("motion/cmu_bvh_mb/02/02_01.bvh.gz", "motion/hdm05_amc/bd/HDM_bd_kickLFront1Reps_001_120.amc.gz",
          "motion/accad_bvh/Male1/Male1_B3_Walk.bvh.gz", "motion/cmu_bvh_daz/12/12_01.bvh.gz")
 
@@ -38,6 +41,8 @@ def test_limb_directions_follow_the_source(shared_data, body, rel):
     smpl = smpl_joints(motion, body)        # the open body's forward kinematics of the SMPL poses
     cos = np.sum(_directions(source, LIMBS) * _directions(smpl, LIMBS), -1)
     assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 2.0
+    cos = np.sum(_directions(source, AIMED) * _directions(smpl, AIMED), -1)
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 8.0  # 1.3-4.7 deg on these files
     # The hip-joint centre is the source's, scaled by the leg-length ratio.
     mid = lambda p: 0.5 * (p[:, 1] + p[:, 2])  # noqa: E731
     np.testing.assert_allclose(mid(smpl), motion.metadata["translation_scale"] * mid(source), atol=1e-9)
@@ -113,3 +118,72 @@ def test_source_conventions_bend_knees_and_elbows_anatomically(shared_data, body
         bent = angle > np.deg2rad(20)
         mean = np.mean(v[bent, axis] / angle[bent])
         assert (mean > least) if least > 0 else (mean < least), (joint, mean)
+
+
+def _cmu_like_source(points, frames=2):
+    """A still SourceMotion in the ``asf_cmu`` dialect whose joints sit at ``points`` (SMPL joint
+    name -> [3], metres), every joint frame the identity (so its zero pose is its reference)."""
+    from training.motion.skeletons import DIALECTS
+    from training.motion.source import SourceMotion
+
+    d = DIALECTS["asf_cmu"]
+    where = {v: points[k] for k, v in d.pos.items() if v is not None}
+    where.update({v: points[k] for k, v in d.orient.items() if v is not None and v not in where})
+    names = sorted(where)
+    pos = np.array([where[n] for n in names])
+    eye = np.broadcast_to(np.eye(3), (len(names), 3, 3))
+    return SourceMotion(names=names, parents=np.full(len(names), -1), fps=60.0,
+                        rotations=np.broadcast_to(eye, (frames, len(names), 3, 3)).copy(),
+                        positions=np.broadcast_to(pos, (frames, len(names), 3)).copy(),
+                        zero_rotations=eye.copy(), zero_positions=pos.copy(), metres_per_unit=1.0,
+                        dialect="asf_cmu")
+
+
+def test_joints_defined_differently_are_aligned_by_the_joints_defined_alike(body, monkeypatch):
+    """Hand-computed case: a source built from the open body's own T-pose, but with CMU's joint
+    definitions: its root (and lower back) 10 cm above the hip centre, its collar bones starting on
+    the midline, its legs moved in so that its hips are 5 cm from the midline (the open body's: 11.2 cm).
+    The torso, collars and arms must stay in SMPL's T-pose (the root's height and the collar's start
+    are definitions, not posture), and each thigh must point from SMPL's hip to the source's knee:
+    tilted inwards by 9.6 deg, the shin back to the source's direction."""
+    import training.motion.to_smpl as rt
+
+    # The rest alignment alone (a still take shows no knee or elbow hinge axis to twist by).
+    monkeypatch.setattr(rt, "fix_hinge_twist", lambda glob, smpl, frames=None: [])
+    smpl = rt.smpl_points(body)
+    pts = dict(smpl)
+    hips = 0.5 * (smpl["left_hip"] + smpl["right_hip"])
+    pts["pelvis"] = pts["spine1"] = hips + [0, 0.10, 0]
+    pts["left_collar"] = pts["right_collar"] = smpl["spine3"] + [0, 0.11, 0]
+    shift = {}
+    for side, sign in (("left", 1), ("right", -1)):  # each leg moved sideways, hip to 5 cm out
+        shift[side] = np.array([sign * 0.05 - smpl[f"{side}_hip"][0], 0, 0])
+        for j in ("hip", "knee", "ankle", "foot", "foot_end"):
+            pts[f"{side}_{j}"] = smpl[f"{side}_{j}"] + shift[side]
+    motion = to_smpl(_cmu_like_source(pts), body)
+    joints = smpl_joints(motion, body)[0]
+    at = {n: joints[i] for i, n in enumerate(JOINT_NAMES)}
+    # Still torso, collars, arms, neck and head: zero local rotation.
+    still = [j for j in JOINT_NAMES if not j.endswith(("_hip", "_knee"))]
+    for j in still:
+        assert np.linalg.norm(motion.poses[0, JOINT_NAMES.index(j)]) < 1e-9, j
+    # The hip centre is the source's: the pelvis joint 1.7 cm above it, not the source root's 10 cm.
+    np.testing.assert_allclose(0.5 * (at["left_hip"] + at["right_hip"]), hips, atol=1e-9)
+    np.testing.assert_allclose(at["pelvis"], smpl["pelvis"], atol=1e-9)
+    for side in ("left", "right"):
+        thigh = at[f"{side}_knee"] - at[f"{side}_hip"]
+        aim = pts[f"{side}_knee"] - at[f"{side}_hip"]
+        np.testing.assert_allclose(np.cross(thigh, aim), 0, atol=1e-9)  # on the source knee's line
+        assert thigh @ aim > 0
+        np.testing.assert_allclose(at[f"{side}_hip"], smpl[f"{side}_hip"], atol=1e-9)
+        shin = at[f"{side}_ankle"] - at[f"{side}_knee"]
+        src_shin = pts[f"{side}_ankle"] - pts[f"{side}_knee"]
+        np.testing.assert_allclose(np.cross(shin, src_shin), 0, atol=1e-9)  # parallel
+        assert shin @ src_shin > 0
+    # Left thigh tilt, by hand: SMPL hip at x = 0.112, source knee at x = 0.110 - 0.062 = 0.048,
+    # 0.380 m lower: atan(0.064 / 0.380) = 9.6 deg inwards (from SMPL's own thigh line, 0.3 deg in).
+    thigh = at["left_knee"] - at["left_hip"]
+    inward = np.degrees(np.arctan2(-thigh[0], -thigh[1]))
+    expected = np.degrees(np.arctan2(smpl["left_hip"][0] - pts["left_knee"][0],
+                                     smpl["left_hip"][1] - smpl["left_knee"][1]))
+    assert abs(expected - 9.6) < 0.2 and abs(inward - expected) < 1e-6

@@ -12,9 +12,11 @@ from rbm_addon.tracks import SmplMotion
 from .files import plain_name
 
 # Bump when readers or to_smpl change what a source converts to.
-CODE_VERSION = "motion-3"
-DEFAULT_CACHE_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
-    os.path.abspath(__file__)))), ".cache", "motion")
+CODE_VERSION = "motion-4"  # 4: torso, collars, thighs, upper arms aligned by the joints defined alike
+# ``RBM_MOTION_CACHE`` puts the cache elsewhere (e.g. a worktree's own folder while the shared one
+# must keep what others evaluate against).
+DEFAULT_CACHE_DIR = os.environ.get("RBM_MOTION_CACHE") or os.path.join(os.path.dirname(
+    os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), ".cache", "motion")
 
 
 def cache_path(source, cache_dir=None, tpose=False) -> str:

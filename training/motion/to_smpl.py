@@ -38,6 +38,11 @@ SMPL_DIRECTIONS = {
         ("hip", "knee"), ("knee", "ankle"), ("ankle", "foot"), ("foot", "foot_end"),
         ("collar", "shoulder"), ("shoulder", "elbow"), ("elbow", "wrist"), ("wrist", "hand"))},
 }
+# Bones aimed at the source's next joint from where the aligned SMPL chain puts their start
+# (:func:`rest_alignments`): the chain from the pelvis, then the joint aimed, then its target.
+AIMED = (("pelvis", "{s}_hip", "{s}_knee"),
+         ("pelvis", "spine1", "spine2", "spine3", "{s}_collar", "{s}_shoulder"),
+         ("pelvis", "spine1", "spine2", "spine3", "{s}_collar", "{s}_shoulder", "{s}_elbow"))
 # Tips of the SMPL end joints: 10 cm straight up from the head, 5 cm forward from the toes.
 _END_OFFSETS = {"head_end": ("head", (0, 0.1, 0)), "left_foot_end": ("left_foot", (0, 0, 0.05)),
                 "right_foot_end": ("right_foot", (0, 0, 0.05))}
@@ -129,6 +134,82 @@ def _primary_deviation(ix, rot_pos, smpl):
     return worst
 
 
+def _mid(points, a, b):
+    return 0.5 * (points[a] + points[b])
+
+
+def torso_alignment(ix, ref_pos, smpl, joint):
+    """Source -> SMPL rotation of a torso joint (pelvis, spine1-3) from the joint centres both
+    skeletons define alike: the hip centre H, the shoulder (upper-arm head) centre S and the
+    left-right lines. The spine joints themselves are defined differently (CMU's root sits about
+    10 cm above the hip centre and its spine runs along the back; SMPL's pelvis is 1.7 cm above
+    the hips, its spine inside the body), so their bone directions are not matched one by one:
+    the whole SMPL torso turns so that its H -> S line lies along the source's (the pelvis keeps
+    the hips' left-right line exactly, the spine joints the shoulders'). None when a side is unmapped."""
+    need = ("left_hip", "right_hip", "left_shoulder", "right_shoulder")
+    if any(k not in ix.pos for k in need):
+        return None
+    p = {k: ref_pos[ix.pos[k]] for k in need}
+    up_src = _mid(p, "left_shoulder", "right_shoulder") - _mid(p, "left_hip", "right_hip")
+    up_dst = _mid(smpl, "left_shoulder", "right_shoulder") - _mid(smpl, "left_hip", "right_hip")
+    if joint == "pelvis":
+        return align([p["left_hip"] - p["right_hip"], up_src],
+                     [smpl["left_hip"] - smpl["right_hip"], up_dst])
+    return align([up_src, p["left_shoulder"] - p["right_shoulder"]],
+                 [up_dst, smpl["left_shoulder"] - smpl["right_shoulder"]])
+
+
+def posed_reference(aligned, ix, ref_pos, smpl, scale, upto):
+    """Positions (source units, the aligned reference pose's frame) of the SMPL joints ``upto``
+    (names in tree order, from the pelvis) when SMPL takes the reference pose: global rotation
+    A_j^T of each joint (A_j = ``aligned[j]``; the parent's for a joint the source does not drive),
+    the SMPL hip centre on the source's, SMPL lengths divided by ``scale``."""
+    glob, pos = {}, {}
+    for name in upto:
+        j = JOINT_NAMES.index(name)
+        glob[name] = aligned[name].T if name in aligned else glob[JOINT_NAMES[SMPL_PARENTS[j]]]
+        if j == 0:
+            hips = _mid({k: ref_pos[ix.pos[k]] for k in ("left_hip", "right_hip")}, "left_hip", "right_hip")
+            pos[name] = hips - glob[name] @ (_mid(smpl, "left_hip", "right_hip") - smpl["pelvis"]) / scale
+        else:
+            parent = JOINT_NAMES[SMPL_PARENTS[j]]
+            pos[name] = pos[parent] + glob[parent] @ (smpl[name] - smpl[parent]) / scale
+    return pos
+
+
+def rest_alignments(ix, ref_pos, smpl, scale) -> dict:
+    """Source -> SMPL rotation A_j per SMPL joint the source drives (``ix.orient``), taking the
+    aligned reference pose onto SMPL's T-pose: G_smpl_j(t) = G_src_b(t) (A_j G_src_b(ref))^T.
+
+    Shins, forearms, feet, hands, neck and head: their bone directions (``SMPL_DIRECTIONS``).
+    Torso: :func:`torso_alignment`. The bones in ``AIMED`` start at a joint the two skeletons
+    place differently (the source's collar bone starts on the midline, SMPL's 2.3 cm beside it;
+    the open body's hips are 22 cm apart, CMU's 17-19 cm, HDM05's as little as 11 cm): each is
+    turned to point from where the aligned SMPL chain puts its joint to the source's next joint
+    (upper-arm head, elbow, knee; joints both define alike), so that joint lands on the source's
+    line instead of beside it."""
+    out = {}
+    for name in JOINT_NAMES:
+        if ix.orient.get(name) is None:
+            continue
+        s_dirs, d_dirs = _pairs(ix, name, ref_pos, smpl)
+        out[name] = align(s_dirs, d_dirs) if s_dirs else np.eye(3)
+        if name in ("pelvis", "spine1", "spine2", "spine3"):
+            torso = torso_alignment(ix, ref_pos, smpl, name)
+            out[name] = out[name] if torso is None else torso
+    if torso_alignment(ix, ref_pos, smpl, "pelvis") is None:
+        return out
+    for chain in AIMED:
+        for side in ("left", "right"):
+            names = [n.format(s=side) for n in chain]
+            joint, target = names[-2], names[-1]
+            if joint not in out or target not in ix.pos:
+                continue
+            at = posed_reference(out, ix, ref_pos, smpl, scale, names[:-1])[joint]
+            out[joint] = swing(ref_pos[ix.pos[target]] - at, smpl[target] - smpl[joint])
+    return out
+
+
 def reference_pose(src: SourceMotion, ix, smpl):
     """(rotations [J,3,3], positions [J,3], kind): the source pose aligned onto the SMPL T-pose."""
     if src.tpose_rotations is not None:
@@ -195,8 +276,13 @@ def to_smpl_with_tpose(src: SourceMotion, body, fps: float = TARGET_FPS) -> tupl
     ix = _indexed(dialect, src)
     smpl = smpl_points(body)
     ref_rot, ref_pos, kind = reference_pose(src, ix, smpl)
-    root = align(*_pairs(ix, "pelvis", ref_pos, smpl))
+    root = torso_alignment(ix, ref_pos, smpl, "pelvis")
+    root = align(*_pairs(ix, "pelvis", ref_pos, smpl)) if root is None else root
     ref_rot, ref_pos = root @ ref_rot, ref_pos @ root.T
+
+    src_pts = {k: ref_pos[v] for k, v in ix.pos.items()}
+    scale = leg_length(smpl) / leg_length(src_pts)
+    aligned = rest_alignments(ix, ref_pos, smpl, scale)
 
     t = src.num_frames
     rotations, positions = src.rotations, src.positions
@@ -206,18 +292,14 @@ def to_smpl_with_tpose(src: SourceMotion, body, fps: float = TARGET_FPS) -> tupl
     glob = np.empty((len(rotations), 24, 3, 3))
     for j, name in enumerate(JOINT_NAMES):
         b = ix.orient.get(name)
-        s_dirs, d_dirs = _pairs(ix, name, ref_pos, smpl) if b is not None else ([], [])
         if b is None:
             glob[:, j] = glob[:, SMPL_PARENTS[j]]
             continue
-        rest = (align(s_dirs, d_dirs) if s_dirs else np.eye(3)) @ ref_rot[b]
-        glob[:, j] = rotations[:, b] @ rest.T
+        glob[:, j] = rotations[:, b] @ (aligned[name] @ ref_rot[b]).T
     fixed = fix_hinge_twist(glob, smpl, frames=t)
     local = np.einsum("tjba,tjbc->tjac", glob[:, SMPL_PARENTS[1:]], glob[:, 1:])
     poses = np.concatenate([matrix_to_axis_angle(glob[:, :1]), matrix_to_axis_angle(local)], axis=1)
 
-    src_pts = {k: ref_pos[v] for k, v in ix.pos.items()}
-    scale = leg_length(smpl) / leg_length(src_pts)
     # The hip-joint centre is where every dialect agrees (roots sit anywhere above it): place the
     # SMPL hip centre at the scaled source hip centre.
     src_mid = 0.5 * (positions[:, ix.pos["left_hip"]] + positions[:, ix.pos["right_hip"]])
