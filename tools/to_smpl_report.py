@@ -8,7 +8,10 @@ joints come from forward kinematics on the open body (β = 0), and the mapped so
 fitted to them with one scale and one translation per sequence (least squares over all frames and
 mapped joints). Reported: mean joint distance after that fit (mm) over all mapped joints and over
 the limb joints alone (hips, knees, ankles, shoulders, elbows, wrists; fitted on their own), and the mean angle between
-source and SMPL limb directions (thigh, shin, upper arm, forearm; degrees).
+source and SMPL limb directions (thigh, shin, upper arm, forearm; degrees). The limb joints are
+joint centres on both skeletons; "all joints" also compares the pelvis, spine, neck and collars,
+which the source dialects define differently from SMPL (CMU's root sits 10 cm above its hips),
+so part of that error is a difference of definition (docs/motion_corpus.md).
 """
 from __future__ import annotations
 

@@ -162,7 +162,7 @@ def validation_metrics(onnx_path, config) -> dict:
     from .train import load_corpus
 
     body = load_body("open")
-    _, val = load_corpus(config, body)
+    _, val = load_corpus(config, body, progress=lambda message: None)
     rows = {}
     for protocol in ("realistic", "clean"):
         summary, _ = evaluate_motions([(v.name, v.motion) for v in val],

@@ -104,23 +104,19 @@ def learning_rate(config: dict, progress: float) -> float:
         steps - 1, int(progress * steps))
 
 
-def load_corpus(config: dict, body=None):
+def load_corpus(config: dict, body=None, progress=print):
     """(train items, validation items) of the config's motion folder, split by performer
-    (``motion.split_of``); the test performers are in neither."""
-    from . import motion
-
+    (``motion.split_of``); the test performers are in neither. Every file is accounted for in
+    the inventory table ``progress`` gets (``motion.inventory``: used, padded, dropped and why)."""
     from .dataset import MotionItem
+    from .motion.inventory import format_inventory, take_inventory
 
     folder = os.path.normpath(os.path.join(ROOT, config.get("motion_dir", "../shared/data/motion")))
-    train, val = [], []
-    for path in motion.find_motion_files(folder):
-        performer = motion.performer_of(path)
-        split = motion.split_of(performer)
-        if split == "test":
-            continue
-        item = MotionItem(os.path.relpath(path, folder), performer, motion.load_motion(path, body=body))
-        (val if split == "val" else train).append(item)
-    return train, val
+    window = int(config.get("window", 120))
+    items, entries = take_inventory(folder, body, window)
+    progress("motion inventory:\n" + format_inventory(entries, window))
+    return tuple([MotionItem(name, performer, m) for name, performer, m in items.get(split, [])]
+                 for split in ("train", "val"))
 
 
 def prepare_data(config: dict, progress=print, corpus=None):
@@ -135,7 +131,7 @@ def prepare_data(config: dict, progress=print, corpus=None):
     aug = Augment(**config.get("augment", {}))
     window = int(config.get("window", 120))
     seed = int(config.get("data_seed", config.get("seed", 0)))
-    train, val = corpus if corpus is not None else load_corpus(config, body)
+    train, val = corpus if corpus is not None else load_corpus(config, body, progress)
     if not train or not val:
         raise SystemExit(f"training: {len(train)} training and {len(val)} validation sequences; "
                          "both splits must be non-empty")

@@ -46,6 +46,33 @@ def test_mirror_swaps_sides_and_reflects_rotations(body):
     np.testing.assert_allclose(b, a @ M, atol=1e-12)
 
 
+def test_mirrored_pose_poses_the_mirror_image_of_a_symmetric_body(body):
+    """Forward kinematics of the mirrored motion on a left-right symmetric skeleton is the mirror
+    image (x -> -x, left <-> right) of the original's, for every joint, near 0 and near pi; on the
+    open body itself (not exactly symmetric) it is within the body's own asymmetry."""
+    m = toy(12, 5)
+    poses = m.poses.copy()
+    rng = np.random.default_rng(1)
+    axis = rng.normal(size=(24, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    poses[0] = axis * (np.pi - 1e-7)  # rotations near pi, then near 0
+    poses[1] = axis * 1e-9
+    rest = body.rest_joints(np.zeros(10))[0]
+    sym = 0.5 * (rest + rest[dataset.MIRROR] @ M)
+    mirrored, trans = dataset.mirror_motion(poses, m.trans, sym[0])
+
+    def world(p, g, joints):
+        return body.joint_transforms(joints, axis_angle_to_matrix(p))[1] + g[:, None]
+
+    a, b = world(poses, m.trans, sym), world(mirrored, trans, sym)
+    np.testing.assert_allclose(b, a[:, dataset.MIRROR] @ M, atol=1e-12)
+    asym = np.abs(rest - rest[dataset.MIRROR] @ M).max()
+    assert 0 < asym < 1e-4  # the open body is symmetric to within 0.1 mm (0.04 mm)
+    mirrored, trans = dataset.mirror_motion(poses, m.trans, rest[0])
+    a, b = world(poses, m.trans, rest), world(mirrored, trans, rest)
+    assert np.abs(b - a[:, dataset.MIRROR] @ M).max() < 4 * asym
+
+
 def test_windows_are_the_synthesised_features_of_their_targets(body, tmp_path):
     """With heading but no noise, a window's features are exactly those of synthesising its own
     (rotated) targets: the targets and the inputs agree."""

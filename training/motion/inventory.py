@@ -2,19 +2,29 @@
 
 :func:`take_inventory` loads every supported file under a motion folder and records, per file,
 its source group (the first folder under the motion folder), performer, split, licence, length
-at 60 Hz and status: ``train`` / ``val`` (read), ``test`` (read by the evaluation only, never
-trained on) or ``dropped`` with a named reason (unreadable, unknown performer, licence not clean,
-shorter than one window). A CMU trial that two groups hold (an ASF/AMC original and its cgspeed
+at 60 Hz and status: ``train`` / ``val`` (read), ``test`` (held-out performers: read by the
+evaluation only, never trained on, not loaded here) or ``dropped`` with a named reason
+(unreadable, unknown performer, licence not recorded, too short). A clip shorter than one
+window but at least ``min_frames`` long (most HDM05 "cut" clips: one squat, one kick, 0.6-2 s)
+is used with its first and last frames held to fill the window (:func:`hold_ends`: the
+performer standing still before and after the move). A CMU trial that two groups hold (an ASF/AMC original and its cgspeed
 BVH, ``cmu_trial``) is used in both: the same motion on two calibrated skeletons; the report
-counts these twins. :func:`format_inventory` is the table the training prints.
+counts these twins. :func:`format_inventory` is the table the training prints; on its own:
+
+    python -m training.motion.inventory [--motion ../shared/data/motion]
 """
 from __future__ import annotations
 
+import argparse
 import os
+import sys
 from collections import Counter, defaultdict
 from dataclasses import dataclass
 
+import numpy as np
+
 from rbm_addon.errors import RbmError
+from rbm_addon.tracks import SmplMotion
 
 from . import find_motion_files, load_motion, performer_of, split_of
 from .files import plain_name
@@ -45,6 +55,7 @@ class FileEntry:
     frames: int = 0    # at 60 Hz, 0 when not read
     reason: str = ""   # why a file is dropped (empty otherwise)
     dialect: str = ""
+    padded_from: int = 0  # frames of a clip held at both ends to fill a window (0: not padded)
 
     @property
     def used(self) -> bool:
@@ -58,10 +69,23 @@ def cmu_trial(name) -> str | None:
     return plain_name(name).split(".")[0]
 
 
-def take_inventory(folder, body=None, window: int = 120, load=load_motion):
-    """(items, entries): ``items`` maps 'train'/'val'/'test' to [(relative name, performer,
-    SmplMotion)] of the files read, ``entries`` one :class:`FileEntry` per file found.
-    ``load(path, body=...)`` reads one file (default :func:`load_motion`)."""
+def hold_ends(motion: SmplMotion, frames: int) -> SmplMotion:
+    """``motion`` lengthened to ``frames`` by holding its first frame before it and its last after
+    it (half of the missing frames each, the odd one after); unchanged when long enough."""
+    missing = frames - motion.num_frames
+    if missing <= 0:
+        return motion
+    idx = np.concatenate([np.zeros(missing // 2, int), np.arange(motion.num_frames),
+                          np.full(missing - missing // 2, motion.num_frames - 1)])
+    return SmplMotion(motion.betas, motion.poses[idx], motion.trans[idx], motion.fps, motion.gender,
+                      {**motion.metadata, "held_ends_from": str(motion.num_frames)})
+
+
+def take_inventory(folder, body=None, window: int = 120, min_frames: int = 30, load=load_motion):
+    """(items, entries): ``items`` maps 'train' / 'val' to [(relative name, performer,
+    SmplMotion)] of the files used, ``entries`` one :class:`FileEntry` per file found. Clips of
+    ``min_frames`` up to one ``window`` are used through :func:`hold_ends`; shorter ones are
+    dropped. ``load(path, body=...)`` reads one file (default :func:`load_motion`)."""
     items, entries = defaultdict(list), []
     for path in find_motion_files(folder):
         name = os.path.relpath(path, folder)
@@ -75,17 +99,24 @@ def take_inventory(folder, body=None, window: int = 120, load=load_motion):
             entries.append(FileEntry(name, group, performer, "dropped",
                                      reason="licence not recorded (add the group to inventory.LICENCES)"))
             continue
+        split = split_of(performer)
+        if split == "test":
+            entries.append(FileEntry(name, group, performer, "test"))
+            continue
         try:
             motion = load(path, body=body)
         except RbmError as exc:
             entries.append(FileEntry(name, group, performer, "dropped", reason=f"unreadable: {exc}"))
             continue
-        entry = FileEntry(name, group, performer, split_of(performer), motion.num_frames,
+        entry = FileEntry(name, group, performer, split, motion.num_frames,
                           dialect=str(motion.metadata.get("dialect", "npz")))
-        if motion.num_frames < window:
-            entry.status, entry.reason = "dropped", f"shorter than one window ({motion.num_frames} < {window} frames)"
+        if motion.num_frames < min_frames:
+            entry.status = "dropped"
+            entry.reason = f"too short ({motion.num_frames} < {min_frames} frames at 60 Hz)"
         else:
-            items[entry.status].append((name, performer, motion))
+            if motion.num_frames < window:
+                entry.padded_from, motion = motion.num_frames, hold_ends(motion, window)
+            items[split].append((name, performer, motion))
         entries.append(entry)
     return dict(items), entries
 
@@ -98,22 +129,39 @@ def format_inventory(entries, window: int = 120) -> str:
         by_group[e.group].append(e)
     trials = Counter(cmu_trial(e.name) for e in entries if e.status != "dropped" and cmu_trial(e.name))
     lines = [f"{'group':22s} {'files':>5s} {'train':>5s} {'val':>4s} {'test':>4s} {'dropped':>7s} "
-             f"{'min used':>8s} {'twins':>5s}  licence"]
+             f"{'padded':>6s} {'min used':>8s} {'twins':>5s}  licence"]
     for group, es in sorted(by_group.items()):
         n = Counter(e.status for e in es)
-        used = sum(e.frames for e in es if e.used) / 3600
-        twins = sum(1 for e in es if e.status != "dropped" and trials.get(cmu_trial(e.name), 0) > 1)
         lines.append(f"{group:22s} {len(es):5d} {n['train']:5d} {n['val']:4d} {n['test']:4d} "
-                     f"{n['dropped']:7d} {used:8.1f} {twins:5d}  {LICENCES.get(group, 'not recorded')}")
+                     f"{n['dropped']:7d} {sum(1 for e in es if e.padded_from):6d} "
+                     f"{sum(e.frames for e in es if e.used) / 3600:8.1f} "
+                     f"{sum(1 for e in es if e.status != 'dropped' and trials.get(cmu_trial(e.name), 0) > 1):5d}"
+                     f"  {LICENCES.get(group, 'not recorded')}")
     total = Counter(e.status for e in entries)
     lines.append(f"{'all':22s} {len(entries):5d} {total['train']:5d} {total['val']:4d} {total['test']:4d} "
-                 f"{total['dropped']:7d} {sum(e.frames for e in entries if e.used) / 3600:8.1f}")
-    reasons = Counter(e.reason.split(" (")[0].split(":")[0] for e in entries if e.status == "dropped")
-    for reason, count in sorted(reasons.items()):
-        lines.append(f"dropped, {reason}: {count} files")
+                 f"{total['dropped']:7d} {sum(1 for e in entries if e.padded_from):6d} "
+                 f"{sum(e.frames for e in entries if e.used) / 3600:8.1f}")
     for e in entries:
-        if e.status == "dropped" and not e.reason.startswith("shorter"):
-            lines.append(f"  {e.name}: {e.reason}")
-    lines.append(f"(test = held-out performers, read by the evaluation only; twins = files of a CMU "
-                 f"trial another group also holds; windows of {window} frames at 60 Hz)")
+        if e.status == "dropped":
+            lines.append(f"dropped {e.name}: {e.reason}")
+    lines.append(f"(minutes of the files' own motion at 60 Hz; padded = shorter than one window of {window} "
+                 "frames, first and last frames held to fill it; test = held-out performers, never "
+                 "trained on; twins = files of a CMU trial another group also holds, both used)")
     return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    from rbm_addon.body import load_body
+
+    from .convert import DEFAULT_MOTION_DIR
+
+    ap = argparse.ArgumentParser(description="Which motion files training uses, and why not.")
+    ap.add_argument("--motion", default=DEFAULT_MOTION_DIR, help="folder of motion files")
+    args = ap.parse_args(argv)
+    _, entries = take_inventory(args.motion, load_body("open"))
+    print(format_inventory(entries))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
