@@ -1,5 +1,7 @@
 """Dataset: mirroring of SMPL motion, heading/targets consistent with synthesis, determinism,
 dropout through the validity mask, and the split by performer."""
+import os
+
 import numpy as np
 import pytest
 
@@ -109,13 +111,15 @@ def test_deterministic_and_dropout_masks(body, tmp_path):
 
 def test_split_by_performer(monkeypatch):
     from training import motion
+    from training.motion import inventory
 
-    files = ["x/06_01.bvh", "x/07_01.bvh", "x/02_01.bvh", "x/HDM_mm_a.amc", "x/HDM_bd_a.amc",
-             "x/HDM_dg_a.amc"]
+    folder = os.path.join(train.ROOT, "x")
+    files = [os.path.join(folder, "cmu_bvh_mb", f) for f in ("06_01.bvh", "07_01.bvh", "02_01.bvh")] + [
+        os.path.join(folder, "hdm05_amc", f) for f in ("HDM_mm_a.amc", "HDM_bd_a.amc", "HDM_dg_a.amc")]
     loaded = []
-    monkeypatch.setattr(motion, "find_motion_files", lambda folder: files)
-    monkeypatch.setattr(motion, "load_motion", lambda p, body=None: loaded.append(p) or toy(130, 0))
-    tr, val = train.load_corpus({"motion_dir": "x"})
+    monkeypatch.setattr(inventory, "find_motion_files", lambda folder: files)
+    monkeypatch.setattr(inventory, "load_motion", lambda p, body=None: loaded.append(p) or toy(130, 0))
+    tr, val = train.load_corpus({"motion_dir": "x"}, progress=lambda message: None)
     performers = {motion.performer_of(f) for f in files}
     held_out = performers & set(motion.VALIDATION_PERFORMERS)
     test = performers & set(motion.TEST_PERFORMERS)

@@ -81,11 +81,12 @@ def hold_ends(motion: SmplMotion, frames: int) -> SmplMotion:
                       {**motion.metadata, "held_ends_from": str(motion.num_frames)})
 
 
-def take_inventory(folder, body=None, window: int = 120, min_frames: int = 30, load=load_motion):
+def take_inventory(folder, body=None, window: int = 120, min_frames: int = 30, load=None):
     """(items, entries): ``items`` maps 'train' / 'val' to [(relative name, performer,
     SmplMotion)] of the files used, ``entries`` one :class:`FileEntry` per file found. Clips of
     ``min_frames`` up to one ``window`` are used through :func:`hold_ends`; shorter ones are
     dropped. ``load(path, body=...)`` reads one file (default :func:`load_motion`)."""
+    load = load or load_motion
     items, entries = defaultdict(list), []
     for path in find_motion_files(folder):
         name = os.path.relpath(path, folder)
