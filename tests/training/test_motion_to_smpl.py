@@ -6,17 +6,16 @@ import numpy as np
 import pytest
 
 from rbm_addon.body import JOINT_NAMES, load_body
-from rbm_addon.rotations import axis_angle_to_quat, geodesic_angle
+from rbm_addon.rotations import axis_angle_to_matrix, axis_angle_to_quat, geodesic_angle
 from training.motion import load_motion, read_source
 from training.motion.cache import cache_path
 from training.motion.to_smpl import TARGET_FPS, mapped_source_joints, smpl_joints, to_smpl
 
 # Bones whose both ends the skeletons define alike: they follow the source's directions exactly.
 LIMBS = [(f"{s}_{a}", f"{s}_{b}") for s in ("left", "right") for a, b in (
-    ("knee", "ankle"), ("ankle", "foot"), ("elbow", "wrist"))]
-# Bones aimed from SMPL's own joint at the source's next one (to_smpl.AIMED): near the source's.
-AIMED = [(f"{s}_{a}", f"{s}_{b}") for s in ("left", "right") for a, b in (
-    ("hip", "knee"), ("shoulder", "elbow"))]
+    ("knee", "ankle"), ("ankle", "foot"), ("shoulder", "elbow"), ("elbow", "wrist"))]
+# Thighs, aimed from SMPL's own hip at the source's knee (to_smpl.AIMED): near the source's.
+AIMED = [(f"{s}_hip", f"{s}_knee") for s in ("left", "right")]
 FILES = ("motion/cmu_bvh_mb/02/02_01.bvh.gz", "motion/hdm05_amc/bd/HDM_bd_kickLFront1Reps_001_120.amc.gz",
          "motion/accad_bvh/Male1/Male1_B3_Walk.bvh.gz", "motion/cmu_bvh_daz/12/12_01.bvh.gz")
 
@@ -42,7 +41,7 @@ def test_limb_directions_follow_the_source(shared_data, body, rel):
     cos = np.sum(_directions(source, LIMBS) * _directions(smpl, LIMBS), -1)
     assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 2.0
     cos = np.sum(_directions(source, AIMED) * _directions(smpl, AIMED), -1)
-    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 8.0  # 1.3-4.7 deg on these files
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 8.0  # 2.8-4.9 deg on these files
     # The hip-joint centre is the source's, scaled by the leg-length ratio.
     mid = lambda p: 0.5 * (p[:, 1] + p[:, 2])  # noqa: E731
     np.testing.assert_allclose(mid(smpl), motion.metadata["translation_scale"] * mid(source), atol=1e-9)
@@ -120,7 +119,7 @@ def test_source_conventions_bend_knees_and_elbows_anatomically(shared_data, body
         assert (mean > least) if least > 0 else (mean < least), (joint, mean)
 
 
-def _cmu_like_source(points, frames=2):
+def _cmu_like_source(points, frames=3):
     """A still SourceMotion in the ``asf_cmu`` dialect whose joints sit at ``points`` (SMPL joint
     name -> [3], metres), every joint frame the identity (so its zero pose is its reference)."""
     from training.motion.skeletons import DIALECTS
@@ -145,7 +144,8 @@ def test_joints_defined_differently_are_aligned_by_the_joints_defined_alike(body
     the midline, its legs moved in so that its hips are 5 cm from the midline (the open body's: 11.2 cm).
     The torso, collars and arms must stay in SMPL's T-pose (the root's height and the collar's start
     are definitions, not posture), and each thigh must point from SMPL's hip to the source's knee:
-    tilted inwards by 9.6 deg, the shin back to the source's direction."""
+    tilted inwards by 9.6 deg, the shin back to the source's direction; a twist of the source thigh
+    about its own axis leaves SMPL's knee where it was (the thigh is aimed frame by frame)."""
     import training.motion.to_smpl as rt
 
     # The rest alignment alone (a still take shows no knee or elbow hinge axis to twist by).
@@ -160,8 +160,15 @@ def test_joints_defined_differently_are_aligned_by_the_joints_defined_alike(body
         shift[side] = np.array([sign * 0.05 - smpl[f"{side}_hip"][0], 0, 0])
         for j in ("hip", "knee", "ankle", "foot", "foot_end"):
             pts[f"{side}_{j}"] = smpl[f"{side}_{j}"] + shift[side]
-    motion = to_smpl(_cmu_like_source(pts), body)
-    joints = smpl_joints(motion, body)[0]
+    src = _cmu_like_source(pts)
+    # Frame 2: the left thigh frame twisted 60 deg about the source thigh (the knee stays put).
+    axis = pts["left_knee"] - pts["left_hip"]
+    src.rotations[2, src.names.index("lfemur")] = axis_angle_to_matrix(np.radians(60) * axis / np.linalg.norm(axis))
+    motion = to_smpl(src, body, fps=60.0)
+    all_joints = smpl_joints(motion, body)
+    np.testing.assert_allclose(all_joints[2, JOINT_NAMES.index("left_knee")],
+                               all_joints[0, JOINT_NAMES.index("left_knee")], atol=1e-9)
+    joints = all_joints[0]
     at = {n: joints[i] for i, n in enumerate(JOINT_NAMES)}
     # Still torso, collars, arms, neck and head: zero local rotation.
     still = [j for j in JOINT_NAMES if not j.endswith(("_hip", "_knee"))]

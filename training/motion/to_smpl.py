@@ -38,11 +38,10 @@ SMPL_DIRECTIONS = {
         ("hip", "knee"), ("knee", "ankle"), ("ankle", "foot"), ("foot", "foot_end"),
         ("collar", "shoulder"), ("shoulder", "elbow"), ("elbow", "wrist"), ("wrist", "hand"))},
 }
-# Bones aimed at the source's next joint from where the aligned SMPL chain puts their start
-# (:func:`rest_alignments`): the chain from the pelvis, then the joint aimed, then its target.
-AIMED = (("pelvis", "{s}_hip", "{s}_knee"),
-         ("pelvis", "spine1", "spine2", "spine3", "{s}_collar", "{s}_shoulder"),
-         ("pelvis", "spine1", "spine2", "spine3", "{s}_collar", "{s}_shoulder", "{s}_elbow"))
+# Bones aimed at the source's next joint from where SMPL's chain puts their start
+# (:func:`aim_bones`): (joint, target) pairs, in groups aimed one after the other.
+AIMED = ((("{s}_hip", "{s}_knee"), ("{s}_collar", "{s}_shoulder")),)
+TORSO = ("pelvis", "spine1", "spine2", "spine3")
 # Tips of the SMPL end joints: 10 cm straight up from the head, 5 cm forward from the toes.
 _END_OFFSETS = {"head_end": ("head", (0, 0.1, 0)), "left_foot_end": ("left_foot", (0, 0, 0.05)),
                 "right_foot_end": ("right_foot", (0, 0, 0.05))}
@@ -159,55 +158,54 @@ def torso_alignment(ix, ref_pos, smpl, joint):
                  [up_dst, smpl["left_shoulder"] - smpl["right_shoulder"]])
 
 
-def posed_reference(aligned, ix, ref_pos, smpl, scale, upto):
-    """Positions (source units, the aligned reference pose's frame) of the SMPL joints ``upto``
-    (names in tree order, from the pelvis) when SMPL takes the reference pose: global rotation
-    A_j^T of each joint (A_j = ``aligned[j]``; the parent's for a joint the source does not drive),
-    the SMPL hip centre on the source's, SMPL lengths divided by ``scale``."""
-    glob, pos = {}, {}
-    for name in upto:
-        j = JOINT_NAMES.index(name)
-        glob[name] = aligned[name].T if name in aligned else glob[JOINT_NAMES[SMPL_PARENTS[j]]]
-        if j == 0:
-            hips = _mid({k: ref_pos[ix.pos[k]] for k in ("left_hip", "right_hip")}, "left_hip", "right_hip")
-            pos[name] = hips - glob[name] @ (_mid(smpl, "left_hip", "right_hip") - smpl["pelvis"]) / scale
-        else:
-            parent = JOINT_NAMES[SMPL_PARENTS[j]]
-            pos[name] = pos[parent] + glob[parent] @ (smpl[name] - smpl[parent]) / scale
-    return pos
-
-
-def rest_alignments(ix, ref_pos, smpl, scale) -> dict:
+def rest_alignments(ix, ref_pos, smpl) -> dict:
     """Source -> SMPL rotation A_j per SMPL joint the source drives (``ix.orient``), taking the
     aligned reference pose onto SMPL's T-pose: G_smpl_j(t) = G_src_b(t) (A_j G_src_b(ref))^T.
-
-    Shins, forearms, feet, hands, neck and head: their bone directions (``SMPL_DIRECTIONS``).
-    Torso: :func:`torso_alignment`. The bones in ``AIMED`` start at a joint the two skeletons
-    place differently (the source's collar bone starts on the midline, SMPL's 2.3 cm beside it;
-    the open body's hips are 22 cm apart, CMU's 17-19 cm, HDM05's as little as 11 cm): each is
-    turned to point from where the aligned SMPL chain puts its joint to the source's next joint
-    (upper-arm head, elbow, knee; joints both define alike), so that joint lands on the source's
-    line instead of beside it."""
+    Torso (pelvis, spine1-3): :func:`torso_alignment`; every other joint: its bone directions
+    (``SMPL_DIRECTIONS``; the bones in ``AIMED`` are then turned per frame by :func:`aim_bones`)."""
     out = {}
     for name in JOINT_NAMES:
         if ix.orient.get(name) is None:
             continue
+        torso = torso_alignment(ix, ref_pos, smpl, name) if name in TORSO else None
         s_dirs, d_dirs = _pairs(ix, name, ref_pos, smpl)
-        out[name] = align(s_dirs, d_dirs) if s_dirs else np.eye(3)
-        if name in ("pelvis", "spine1", "spine2", "spine3"):
-            torso = torso_alignment(ix, ref_pos, smpl, name)
-            out[name] = out[name] if torso is None else torso
-    if torso_alignment(ix, ref_pos, smpl, "pelvis") is None:
-        return out
-    for chain in AIMED:
-        for side in ("left", "right"):
-            names = [n.format(s=side) for n in chain]
-            joint, target = names[-2], names[-1]
-            if joint not in out or target not in ix.pos:
-                continue
-            at = posed_reference(out, ix, ref_pos, smpl, scale, names[:-1])[joint]
-            out[joint] = swing(ref_pos[ix.pos[target]] - at, smpl[target] - smpl[joint])
+        out[name] = torso if torso is not None else (align(s_dirs, d_dirs) if s_dirs else np.eye(3))
     return out
+
+
+def smpl_world_joints(glob, trans, smpl) -> np.ndarray:
+    """World positions [T,24,3] of the SMPL joints (β = 0) for global rotations ``glob`` [T,24,3,3]."""
+    out = np.empty(glob.shape[:2] + (3,))
+    out[:, 0] = trans + smpl["pelvis"]
+    for j in range(1, 24):
+        p = SMPL_PARENTS[j]
+        out[:, j] = out[:, p] + glob[:, p] @ (smpl[JOINT_NAMES[j]] - smpl[JOINT_NAMES[p]])
+    return out
+
+
+def aim_bones(glob, trans, targets, smpl) -> list:
+    """Turn the bones of ``AIMED`` (in place), frame by frame, to point from where SMPL's own chain
+    puts their joint to the source's next joint (``targets``: SMPL joint name -> [T,3] source
+    position in SMPL's world, i.e. scaled). These bones start at a joint the two skeletons place
+    differently (the source's collar bone starts on the midline, SMPL's 2.3 cm beside it; the open
+    body's hips are 22 cm apart, CMU's 17-19 cm, HDM05's down to 11 cm), so following the source
+    bone's direction would carry the whole limb beside the source's; aimed, the next joint
+    (upper-arm head, knee: joint centres on both) lands on the source's line. Per frame, so that a
+    twist of the source bone about its own axis cannot swing the aimed bone around; the smallest
+    turn (no twist added); the child bones keep their own source directions. Returns the aimed joints."""
+    aimed = []
+    for group in AIMED:
+        world = smpl_world_joints(glob, trans, smpl)
+        for joint_t, target_t in group:
+            for side in ("left", "right"):
+                joint, target = joint_t.format(s=side), target_t.format(s=side)
+                if target not in targets:
+                    continue
+                j = JOINT_NAMES.index(joint)
+                bone = glob[:, j] @ (smpl[target] - smpl[joint])
+                glob[:, j] = swing(bone, targets[target] - world[:, j]) @ glob[:, j]
+                aimed.append(joint)
+    return aimed
 
 
 def reference_pose(src: SourceMotion, ix, smpl):
@@ -282,7 +280,7 @@ def to_smpl_with_tpose(src: SourceMotion, body, fps: float = TARGET_FPS) -> tupl
 
     src_pts = {k: ref_pos[v] for k, v in ix.pos.items()}
     scale = leg_length(smpl) / leg_length(src_pts)
-    aligned = rest_alignments(ix, ref_pos, smpl, scale)
+    aligned = rest_alignments(ix, ref_pos, smpl)
 
     t = src.num_frames
     rotations, positions = src.rotations, src.positions
@@ -296,15 +294,15 @@ def to_smpl_with_tpose(src: SourceMotion, body, fps: float = TARGET_FPS) -> tupl
             glob[:, j] = glob[:, SMPL_PARENTS[j]]
             continue
         glob[:, j] = rotations[:, b] @ (aligned[name] @ ref_rot[b]).T
-    fixed = fix_hinge_twist(glob, smpl, frames=t)
-    local = np.einsum("tjba,tjbc->tjac", glob[:, SMPL_PARENTS[1:]], glob[:, 1:])
-    poses = np.concatenate([matrix_to_axis_angle(glob[:, :1]), matrix_to_axis_angle(local)], axis=1)
-
     # The hip-joint centre is where every dialect agrees (roots sit anywhere above it): place the
     # SMPL hip centre at the scaled source hip centre.
     src_mid = 0.5 * (positions[:, ix.pos["left_hip"]] + positions[:, ix.pos["right_hip"]])
     smpl_mid = 0.5 * (smpl["left_hip"] + smpl["right_hip"]) - smpl["pelvis"]
     trans = scale * src_mid - smpl["pelvis"] - glob[:, 0] @ smpl_mid
+    aim_bones(glob, trans, {k: scale * positions[:, v] for k, v in ix.pos.items()}, smpl)
+    fixed = fix_hinge_twist(glob, smpl, frames=t)
+    local = np.einsum("tjba,tjbc->tjac", glob[:, SMPL_PARENTS[1:]], glob[:, 1:])
+    poses = np.concatenate([matrix_to_axis_angle(glob[:, :1]), matrix_to_axis_angle(local)], axis=1)
     meta = {**src.metadata, "dialect": src.dialect, "source_fps": src.fps, "rest_reference": kind,
             "hinge_twist_fixed": ",".join(fixed), "translation_scale": scale,
             "metres_per_unit": src.metres_per_unit}
