@@ -7,11 +7,15 @@ G_smpl_j(t) = G_src_b(t) · G_src_b(rest)^-1 · G_smpl_j(rest), with G_smpl_j(re
 T-pose) and G_src_b(rest) the source frame in the pose where the source skeleton matches the SMPL
 T-pose bone directions. That pose is reached from a reference pose of the source (its T-pose
 frame, else its all-zero pose, else its frame closest to a T-pose) by one root alignment and, per
-joint, the smallest rotation taking its bone direction onto the SMPL one (two directions for the
-pelvis and the chest). Thigh/upper-arm and shin/forearm twists are then set from the take's own
-knee and elbow hinge axes (:func:`fix_hinge_twist`). Local rotations are G_parent^T G_child. Root
-translation is the source root position (the hip-joint centre) scaled by leg length (SMPL /
-source). The result is resampled to 60 Hz (slerp).
+joint, the smallest rotation taking its bone direction onto the SMPL one. Where the skeletons
+define joints differently, only the joints they define alike are matched (docs/motion_corpus.md):
+the torso turns as one so that its hip-centre-to-shoulder-centre line lies along the source's
+(:func:`torso_alignment`), and the collars and thighs, which start at a joint the source places
+elsewhere, are aimed frame by frame at the source's upper-arm head and knee (:func:`aim_bones`).
+Thigh/upper-arm and shin/forearm twists are then set from the take's own knee and elbow hinge
+axes (:func:`fix_hinge_twist`). Local rotations are G_parent^T G_child. Root translation puts
+SMPL's hip-joint centre on the source's, scaled by leg length (SMPL / source). The result is
+resampled to 60 Hz (slerp).
 """
 from __future__ import annotations
 
@@ -19,7 +23,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from rbm_addon.body import JOINT_NAMES, SMPL_PARENTS
+from rbm_addon.body import JOINT_NAMES, SMPL_PARENTS, rigid_transforms
 from rbm_addon.rotations import axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_quat
 from rbm_addon.tracks import SmplMotion, resample_motion
 
@@ -173,14 +177,17 @@ def rest_alignments(ix, ref_pos, smpl) -> dict:
     return out
 
 
-def smpl_world_joints(glob, trans, smpl) -> np.ndarray:
+def _world_joints(glob, trans, smpl) -> np.ndarray:
     """World positions [T,24,3] of the SMPL joints (β = 0) for global rotations ``glob`` [T,24,3,3]."""
-    out = np.empty(glob.shape[:2] + (3,))
-    out[:, 0] = trans + smpl["pelvis"]
-    for j in range(1, 24):
-        p = SMPL_PARENTS[j]
-        out[:, j] = out[:, p] + glob[:, p] @ (smpl[JOINT_NAMES[j]] - smpl[JOINT_NAMES[p]])
-    return out
+    local = glob.copy()
+    local[:, 1:] = _local(glob)
+    rest = np.array([smpl[n] for n in JOINT_NAMES])[None]
+    return rigid_transforms(SMPL_PARENTS, rest, local)[1] + trans[:, None]
+
+
+def _local(glob):
+    """Rotations [T,23,3,3] of the joints 1-23 relative to their parents: G_parent^T G_child."""
+    return np.einsum("tjba,tjbc->tjac", glob[:, SMPL_PARENTS[1:]], glob[:, 1:])
 
 
 def aim_bones(glob, trans, targets, smpl) -> list:
@@ -195,7 +202,7 @@ def aim_bones(glob, trans, targets, smpl) -> list:
     turn (no twist added); the child bones keep their own source directions. Returns the aimed joints."""
     aimed = []
     for group in AIMED:
-        world = smpl_world_joints(glob, trans, smpl)
+        world = _world_joints(glob, trans, smpl)
         for joint_t, target_t in group:
             for side in ("left", "right"):
                 joint, target = joint_t.format(s=side), target_t.format(s=side)
@@ -301,8 +308,7 @@ def to_smpl_with_tpose(src: SourceMotion, body, fps: float = TARGET_FPS) -> tupl
     trans = scale * src_mid - smpl["pelvis"] - glob[:, 0] @ smpl_mid
     aim_bones(glob, trans, {k: scale * positions[:, v] for k, v in ix.pos.items()}, smpl)
     fixed = fix_hinge_twist(glob, smpl, frames=t)
-    local = np.einsum("tjba,tjbc->tjac", glob[:, SMPL_PARENTS[1:]], glob[:, 1:])
-    poses = np.concatenate([matrix_to_axis_angle(glob[:, :1]), matrix_to_axis_angle(local)], axis=1)
+    poses = np.concatenate([matrix_to_axis_angle(glob[:, :1]), matrix_to_axis_angle(_local(glob))], axis=1)
     meta = {**src.metadata, "dialect": src.dialect, "source_fps": src.fps, "rest_reference": kind,
             "hinge_twist_fixed": ",".join(fixed), "translation_scale": scale,
             "metres_per_unit": src.metres_per_unit}
