@@ -37,6 +37,7 @@ from .synthesis import plate_poses
 from .tracks import SmplMotion
 
 CHUNK_FRAMES = 256
+SHARE_HZ = 15.0     # linearisations per second of take (share_frames)
 BETA_FRAMES = 128
 MAX_STEP_RAD = 0.5
 MAX_STEP_M = 0.2
@@ -435,34 +436,56 @@ def smooth_motion(pose, trans, active, fps, cutoff_hz, free):
     return pose, trans
 
 
+def _diagonal_blocks(H):
+    """The 3×3 diagonal blocks of the joints in H [T,n,n] (after the translation's) as a
+    writeable view [T,A,3,3]."""
+    st = H.strides
+    count = (H.shape[1] - 3) // 3
+    return np.lib.stride_tricks.as_strided(H[:, 3:, 3:], shape=(H.shape[0], count, 3, 3),
+                                           strides=(st[0], 3 * (st[1] + st[2]), st[1], st[2]))
+
+
 def _rotation_pull(H, g, quat, target, active, sigma):
-    """(log(targetᵀ R) / σ)² on every fitted joint (σ [A] or scalar), in place."""
+    """(log(targetᵀ R) / σ)² on every fitted joint (σ [A] or scalar), in place; H or g may be
+    None (that part is not wanted)."""
     r = quat_to_axis_angle(quat_multiply(quat_conjugate(target[:, active]), quat[:, active]))
     sigma = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (len(active),))[None, :, None, None]
     jr = right_jacobian_inverse(r) / sigma
-    blk = np.einsum("taji,tajk->taik", jr, jr)
-    grd = -np.einsum("taji,taj->tai", jr, r / sigma[..., 0])
-    for a in range(len(active)):
-        sl = slice(3 + 3 * a, 6 + 3 * a)
-        H[:, sl, sl] += blk[:, a]
-        g[:, sl] += grd[:, a]
+    if H is not None:
+        _diagonal_blocks(H)[...] += np.swapaxes(jr, -1, -2) @ jr
+    if g is not None:
+        g[:, 3:] -= (np.swapaxes(jr, -1, -2) @ (r / sigma[..., 0])[..., None]).reshape(len(g), -1)
 
 
-def _joint_terms(H, g, pose, net_quat, active, pinned, sig):
+def _hinge_excess(pose, active, sig):
+    """Hyperextension beyond the margin (rad, > 0 when the limit acts) [T,len(_HINGES)]; −inf
+    for a hinge joint that is not fitted."""
+    out = np.full((len(pose), len(_HINGES)), -np.inf)
+    for h, (joint, axis, sign) in enumerate(_HINGES):
+        if joint in active:
+            out[:, h] = sign * pose[:, joint, axis] - sig["margin"]
+    return out
+
+
+def _joint_terms(H, g, pose, net_quat, active, pinned, sig, limit_on=None):
     """Prior (closeness to the network; ``pinned`` [A]: the joint carries a plate's segment)
-    and hinge limits, on every fitted joint, in place."""
+    and hinge limits, on every fitted joint, in place. H or g may be None; ``limit_on``
+    [T,len(_HINGES)] says where a limit's curvature enters H (default: where it acts)."""
     _rotation_pull(H, g, axis_angle_to_quat(pose), net_quat, active,
                    np.where(pinned, sig["prior"], sig["prior_free"]))
-    for joint, axis, sign in _HINGES:
+    excess = _hinge_excess(pose, active, sig)
+    limit_on = excess > 0 if limit_on is None else limit_on
+    for h, (joint, axis, sign) in enumerate(_HINGES):
         if joint not in active:
             continue
         a = active.index(joint)
-        theta = pose[:, joint]
-        excess = sign * theta[:, axis] - sig["margin"]
-        row = sign * right_jacobian_inverse(theta)[:, axis, :] / sig["limit"] * (excess > 0)[:, None]
+        row = sign * right_jacobian_inverse(pose[:, joint])[:, axis, :] / sig["limit"]
         sl = slice(3 + 3 * a, 6 + 3 * a)
-        H[:, sl, sl] += row[:, :, None] * row[:, None, :]
-        g[:, sl] -= row * (np.maximum(excess, 0) / sig["limit"])[:, None]
+        if H is not None:
+            r = row * limit_on[:, h, None]
+            H[:, sl, sl] += r[:, :, None] * r[:, None, :]
+        if g is not None:
+            g[:, sl] -= row * (np.maximum(excess[:, h], 0) / sig["limit"])[:, None]
 
 
 def _plate_terms(problem, H, g, state, jac, obs, valid, sig, scale, loss):
@@ -491,6 +514,69 @@ def _plate_terms(problem, H, g, state, jac, obs, valid, sig, scale, loss):
     H += np.swapaxes(rows32, 1, 2) @ rows32
     g -= (np.swapaxes(rows, 1, 2) @ res[..., None])[..., 0]
     return weight, rows, res
+
+
+def share_frames(fps):
+    """Frames that share one linearisation (:func:`_pose_step`): 1/:data:`SHARE_HZ` s of take."""
+    return max(1, int(round(fps / SHARE_HZ)))
+
+
+def _pose_step(problem, state, shaped, rest, obs, valid, pose, net_quat, pinned, sig, scale,
+               loss, share):
+    """One Gauss-Newton step of every frame of a chunk, the Jacobian and the normal matrix shared
+    by runs of ≤ ``share`` consecutive frames that see the same plates (docs/refine.md, "Shared
+    linearisation"): each
+    run's first frame (its anchor) gives the plates' Jacobians and H (the IRLS weights averaged
+    over the run, the priors at the anchor, a hinge's curvature wherever the run hits it); every
+    frame keeps its own residuals, weights, rotation-residual map J_r⁻¹Rᵀ and prior gradient, so
+    the step of frame t is H_anchor⁻¹ g_t. With ``share`` 1 this is the exact step."""
+    m, n, used = len(pose), problem.num_unknowns, problem.used
+    r_pos, r_rot = plate_residuals(state, *obs)
+    norm = np.sqrt(np.sum((r_pos / sig["pos"]) ** 2, -1) + np.sum((r_rot / sig["rot"]) ** 2, -1))
+    weight = _robust(norm, scale, loss) * valid                                 # [m,N]
+    anchors, run, slot = _runs_of(valid, share)
+    counts = np.bincount(run)[:, None]
+    w_run = np.add.reduceat(weight, anchors, axis=0) / counts
+    jac = problem.jacobians({k: v[anchors] for k, v in state.items()}, shaped, rest)
+    dlog = right_jacobian_inverse(r_rot[:, used]) @ np.swapaxes(state["plate_rot"][:, used], -1, -2)
+    rows = np.zeros((len(anchors), 6 * len(used), n), dtype=np.float32)
+    g = np.zeros((m, n))
+    for k, i in enumerate(used):
+        jrot, jpos = jac[i]
+        sw = np.sqrt(w_run[:, i])[:, None, None]
+        a = np.concatenate([jpos / sig["pos"], (dlog[anchors, k] @ jrot) / sig["rot"]], axis=1) * sw
+        # g_t = −J_anchorᵀ W_t r_t: the position rows as they are, the rotation rows through
+        # this frame's own J_r⁻¹Rᵀ.
+        e_pos = r_pos[:, i] * (weight[:, i, None] / sig["pos"] ** 2)
+        e_rot = (np.swapaxes(dlog[:, k], -1, -2) @ r_rot[:, i, :, None])[..., 0] \
+            * (weight[:, i, None] / sig["rot"] ** 2)
+        grad = (np.swapaxes(jpos, 1, 2)[run] @ e_pos[..., None]
+                + np.swapaxes(jrot, 1, 2)[run] @ e_rot[..., None])[..., 0]
+        for ia, ca, na in problem.runs[i]:
+            rows[:, 6 * k:6 * k + 6, ca:ca + na] = a[:, :, ia:ia + na]
+            g[:, ca:ca + na] -= grad[:, ia:ia + na]
+    H = (np.swapaxes(rows, 1, 2) @ rows).astype(np.float64)
+    limit_on = np.maximum.reduceat(_hinge_excess(pose, problem.active, sig) > 0, anchors, axis=0)
+    _joint_terms(H, None, pose[anchors], net_quat[anchors], problem.active, pinned, sig, limit_on)
+    _joint_terms(None, g, pose, net_quat, problem.active, pinned, sig)
+    rhs = np.zeros((len(anchors), n, share))
+    rhs[run, :, slot] = g
+    return np.linalg.solve(H, rhs)[run, :, slot]
+
+
+def _runs_of(valid, share):
+    """Runs of at most ``share`` consecutive frames that see the same plates (a plate appearing
+    or vanishing starts a new run, so no run's H holds a plate some of its frames lack):
+    the first frame of each run, each frame's run and its place in it."""
+    m = len(valid)
+    frame = np.arange(m)
+    change = np.ones(m, dtype=bool)
+    change[1:] = np.any(valid[1:] != valid[:-1], axis=1)
+    since = frame - np.maximum.accumulate(np.where(change, frame, 0))
+    first = change | (since % share == 0)
+    anchors = np.nonzero(first)[0]
+    run = np.cumsum(first) - 1
+    return anchors, run, frame - anchors[run]
 
 
 def _apply_step(pose, trans, delta, active):
@@ -573,14 +659,15 @@ def _beta_step(problem, betas, pose, trans, obs, valid, net_quat, pinned, sig, s
 
 
 def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progress=None,
-           binding=None, context=(0, 0)) -> SmplMotion:
+           binding=None, context=(0, 0), share=None) -> SmplMotion:
     """Fit ``motion`` (the network's, on ``body``) to every valid plate of ``tracks`` (calibrated
     virtual-RBM tracks of ``layout``, at the motion's fps and frames); returns the refined
     SmplMotion (docs/refine.md). ``weights``: :class:`RefineWeights`; ``iterations``: pose
     Gauss-Newton iterations (default :data:`DEFAULT_ITERATIONS`); ``progress(fraction, text)``;
     ``binding``: ``layout.bind(body)`` to reuse; ``context`` (before, after): that many frames at
     each end are held fixed (already refined neighbours of a block; they still enter the
-    temporal term). ``metadata["refine"]`` holds per-plate residuals (mm, degrees) and weights
+    temporal term); ``share``: frames per shared linearisation (default :func:`share_frames`
+    of the fps; 1 = every frame its own). ``metadata["refine"]`` holds per-plate residuals (mm, degrees) and weights
     per frame, and ``metadata["warnings"]`` names plates the fit had to down-weight.
     """
     w = weights or RefineWeights()
@@ -610,7 +697,7 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
     betas[:len(motion.betas)] = motion.betas
     net_quat = axis_angle_to_quat(motion.poses)
     beta_after = set(range(min(w.beta_iterations, iterations))) if w.betas > 0 else set()
-    n = problem.num_unknowns
+    share = share_frames(motion.fps) if share is None else int(share)
     for it in range(iterations if active else 0):
         scale = w.loss_scale * _anneal(w.loss_anneal, it, iterations)
         shaped = body.shaped_vertices(betas, problem.binding.ring_ids)[0]
@@ -622,13 +709,8 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
             if len(sel) == 0:
                 continue
             st = problem.forward(betas, pose[sel], trans[sel])
-            jac = problem.jacobians(st, shaped, rest)
-            H = np.zeros((len(sel), n, n))
-            g = np.zeros((len(sel), n))
-            _plate_terms(problem, H, g, st, jac, (obs_rot[sel], obs_pos[sel]), valid[sel], sig,
-                         scale, w.loss)
-            _joint_terms(H, g, pose[sel], net_quat[sel], active, pinned, sig)
-            delta = np.linalg.solve(H, g[..., None])[..., 0]
+            delta = _pose_step(problem, st, shaped, rest, (obs_rot[sel], obs_pos[sel]), valid[sel],
+                               pose[sel], net_quat[sel], pinned, sig, scale, w.loss, share)
             new_pose[sel], new_trans[sel] = _apply_step(pose[sel], trans[sel], delta, active)
             say((it + e / frames) / (iterations + 1), f"refine: iteration {it + 1}/{iterations}, "
                 f"frame {e}/{frames}")

@@ -7,7 +7,7 @@ import pytest
 from rbm_addon.body import JOINT_NAMES, load_body
 from rbm_addon.errors import RbmInputError
 from rbm_addon.layout import preset
-from rbm_addon.refine import (PlateProblem, RefineWeights, refine, right_jacobian_inverse,
+from rbm_addon.refine import (PlateProblem, RefineWeights, refine, right_jacobian_inverse, share_frames,
                               smooth)
 from rbm_addon.rotations import (axis_angle_to_matrix, axis_angle_to_quat, geodesic_angle,
                                  matrix_to_axis_angle, quat_multiply, quat_to_axis_angle)
@@ -149,9 +149,33 @@ def test_a_plate_swapped_with_its_mirror_is_down_weighted_and_reported(body):
     assert _angles(out, start)[:, wrist].mean() < 0.5 * _angles(clean, start)[:, wrist].mean()
 
 
+def test_a_shared_linearisation_fits_as_well_as_the_per_frame_one(body):
+    """Noisy plates (2 mm, 1°), default weights, a start 10° off: sharing each run's Jacobian
+    and H (the default) is as accurate as the exact per-frame Gauss-Newton step, and converges
+    to the same fit (the gap after 3 iterations is the path, not the end point)."""
+    truth, tracks = _take(body, frames=60)
+    rng = np.random.default_rng(5)
+    noisy = RigidBodyTracks(tracks.names, tracks.fps,
+                            tracks.positions + rng.normal(size=tracks.positions.shape) * 0.002,
+                            quat_multiply(tracks.quaternions, axis_angle_to_quat(
+                                rng.normal(size=tracks.positions.shape) * np.radians(1.0))),
+                            tracks.valid)
+    start = _perturbed(truth, PINNED)
+    assert share_frames(tracks.fps) == 4
+    exact, shared = (refine(start, noisy, body, LAYOUT, share=s) for s in (1, None))
+    err_exact, err_shared = (_angles(m, truth)[:, PINNED].mean() for m in (exact, shared))
+    assert _angles(exact, start)[:, PINNED].mean() > 5.0             # the fit had work to do
+    assert err_shared < 1.05 * err_exact
+    exact, shared = (refine(start, noisy, body, LAYOUT, share=s, iterations=8) for s in (1, None))
+    gap = _angles(shared, exact)[:, PINNED]
+    assert gap.mean() < 0.15 and gap.max() < 1.0
+    assert np.abs(shared.trans - exact.trans).max() < 1e-3
+
+
 def test_an_occluded_plate_changes_nothing_outside_its_chain(body):
-    """The left hand plate hidden in frames 10-19: the other frames come out exactly as with
-    it, and in the hidden frames every joint outside its chain too."""
+    """The left hand plate hidden in frames 10-19: the frames outside the shared-linearisation
+    runs that touch them come out exactly as with it, and in the hidden frames every joint
+    outside its chain too."""
     truth, tracks = _take(body)
     start = _perturbed(truth, [j for j in PINNED if j != J["left_wrist"]])
     full = refine(start, tracks, body, LAYOUT, weights=FIT, iterations=6)
@@ -159,7 +183,9 @@ def test_an_occluded_plate_changes_nothing_outside_its_chain(body):
     hidden[10:20, tracks.names.index("l_hand")] = False
     occluded = RigidBodyTracks(tracks.names, tracks.fps, tracks.positions, tracks.quaternions, hidden)
     out = refine(start, occluded, body, LAYOUT, weights=FIT, iterations=6)
-    seen = np.r_[0:10, 20:30]
+    share = share_frames(tracks.fps)
+    assert share > 1        # the runs are what this test has to step around
+    seen = np.r_[0:10 // share * share, -(-20 // share) * share:30]
     np.testing.assert_allclose(out.poses[seen], full.poses[seen], atol=1e-9)
     np.testing.assert_allclose(out.trans[seen], full.trans[seen], atol=1e-12)
     chain = PlateProblem(body, LAYOUT).chains[LAYOUT.names.index("l_hand")]
