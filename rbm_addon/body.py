@@ -200,16 +200,24 @@ def skin(vertices, weights, rot, pos, rest_joints):
     t, n = rot.shape[:2]
     n_v = weights.shape[0]
     rest = np.broadcast_to(rest_joints, (t, n, 3))
-    # Per-joint 3x4 transforms A_j = [G_j | p_j - G_j J_j^rest], then blended per vertex.
-    a = np.concatenate([rot, (pos - np.einsum("tjab,tjb->tja", rot, rest))[..., None]], axis=3)
     out = np.empty((t, n_v, 3), dtype=np.result_type(vertices, rot))
+    if vertices.shape[0] == 1:
+        homogeneous = np.concatenate([vertices[0], np.ones((n_v, 1), vertices.dtype)], axis=1)
     step = max(1, _SKIN_CHUNK // max(n_v, 1))
     for s in range(0, t, step):
         e = min(t, s + step)
-        vs = vertices if vertices.shape[0] == 1 else vertices[s:e]
-        m = (weights @ a[s:e].reshape(e - s, n, 12)).reshape(e - s, n_v, 3, 4)
-        out[s:e] = (m[..., 0] * vs[..., 0:1] + m[..., 1] * vs[..., 1:2] + m[..., 2] * vs[..., 2:3]
-                    + m[..., 3])
+        # Per-joint 3x4 transforms A_j = [G_j | p_j - G_j J_j^rest], joint-major, so that one
+        # matrix product blends them for every vertex and frame.
+        a = np.empty((n, e - s, 3, 4), dtype=rot.dtype)
+        a[..., :3] = rot[s:e].transpose(1, 0, 2, 3)
+        a[..., 3] = (pos[s:e] - np.einsum("tjab,tjb->tja", rot[s:e], rest[s:e])).transpose(1, 0, 2)
+        m = (weights @ a.reshape(n, -1)).reshape(n_v, e - s, 3, 4)
+        if vertices.shape[0] == 1:
+            out[s:e] = (m.reshape(n_v, -1, 4) @ homogeneous[:, :, None]).reshape(
+                n_v, e - s, 3).transpose(1, 0, 2)
+        else:
+            out[s:e] = (np.einsum("vtcd,tvd->tvc", m[..., :3], vertices[s:e])
+                        + m[..., 3].transpose(1, 0, 2))
     return out
 
 

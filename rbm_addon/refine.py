@@ -33,7 +33,7 @@ from .body import JOINT_NAMES, NUM_JOINTS
 from .errors import RbmInputError
 from .rotations import (axis_angle_to_quat, quat_conjugate, quat_continuous, quat_multiply,
                         quat_normalize, quat_to_axis_angle, quat_to_matrix)
-from .synthesis import plate_poses
+from .synthesis import cross, plate_poses
 from .tracks import SmplMotion
 
 CHUNK_FRAMES = 256
@@ -90,24 +90,6 @@ DEFAULT_ITERATIONS = 3
 
 # ---------------------------------------------------------------------------------------------
 # small rotation helpers
-
-
-def _skew_cross(a, b):
-    """a × b over axis -2 of ``b`` [...,3,D] with ``a`` [...,3] or [...,3,D]."""
-    if a.ndim == b.ndim - 1:
-        a = a[..., None]
-    return np.stack([a[..., 1, :] * b[..., 2, :] - a[..., 2, :] * b[..., 1, :],
-                     a[..., 2, :] * b[..., 0, :] - a[..., 0, :] * b[..., 2, :],
-                     a[..., 0, :] * b[..., 1, :] - a[..., 1, :] * b[..., 0, :]], axis=-2)
-
-
-def _dot3(a, b):
-    """a · b over axis -2 ([...,3,D] · [...,3] or [...,3,D]) -> [...,D]."""
-    if a.ndim == b.ndim - 1:
-        a = a[..., None]
-    if b.ndim == a.ndim - 1:
-        b = b[..., None]
-    return np.sum(a * b, axis=-2)
 
 
 def _skew(v):
@@ -284,7 +266,7 @@ class PlateProblem:
         site, joint = self.rigid_pairs
         g = g_rot[:, joint]                                                 # [T,Q,3,3]
         lever = pos[:, site] - joints[:, joint]                             # [T,Q,3]
-        dp = np.cross(np.swapaxes(g, -1, -2), lever[:, :, None, :])         # [T,Q,c,3]
+        dp = cross(np.swapaxes(g, -1, -2), lever[:, :, None, :])         # [T,Q,c,3]
         g = np.swapaxes(g, 1, 2).reshape(t, 3, -1)                          # [T,3,3Q]
         dp = np.moveaxis(dp, 3, 1).reshape(t, 3, -1)
         out = []
@@ -324,52 +306,69 @@ class PlateProblem:
         a = a.reshape(t, n_ext, count, 3)
         # dV_e / dδ_{g,c} = (G_g e_c) × a_{e,g}; slot s of ext vertex e is its site's s-th joint.
         gsel = g_rot[:, grp["joints"][grp["ext_site"]]]                   # [T,n_ext,count,3,3]
-        dv = np.cross(np.moveaxis(gsel, -1, -2), a[..., None, :])          # [T,n_ext,count,c,3]
+        dv = cross(np.moveaxis(gsel, -1, -2), a[..., None, :])          # [T,n_ext,count,c,3]
         dv = np.moveaxis(dv, -1, 2).reshape(t, n_ext, 3, count * 3)       # [T,n_ext,3,D]
         verts = state["vertices"][:, grp["ext"]]
         return self._frame_tangents(grp, verts, dv)
 
     def _frame_tangents(self, grp, verts, dv):
+        """Forward-mode derivative of the plates' frames (Eq. 1) and positions (Eq. 2) along the
+        ring-vertex directions ``dv`` [T,n_ext,3,D]; computed component-major ([3,D,T,...]
+        arrays, so every operation runs over long contiguous rows)."""
         corners, owner, vid, facet = grp["corners"], grp["owner"], grp["vid"], grp["facet"]
         n = len(vid)
-        v, a, b = (verts[:, corners[:, k]] for k in range(3))
-        dvv, da, db = (dv[:, corners[:, k]] for k in range(3))
+        V = np.moveaxis(verts, -1, 0)                                   # [3,T,E]
+        dV = np.moveaxis(dv, (2, 3), (0, 1))                            # [3,D,T,E]
+        v, a, b = (V[..., corners[:, k]] for k in range(3))             # [3,T,P]
+        dvv, da, db = (dV[..., corners[:, k]] for k in range(3))        # [3,D,T,P]
         ea, eb = a - v, b - v
         dea, deb = da - dvv, db - dvv
-        cross = np.cross(ea, eb)
-        dcross = _skew_cross(ea, deb) - _skew_cross(eb, dea)
-        sin = np.linalg.norm(cross, axis=-1)
-        dsin = _dot3(cross, dcross) / np.maximum(sin, 1e-30)[..., None]
-        cos = np.sum(ea * eb, axis=-1)
-        dcos = _dot3(dea, eb) + _dot3(ea, deb)
-        angle = np.arctan2(sin, cos)
-        dangle = (cos[..., None] * dsin - sin[..., None] * dcos) / (sin ** 2 + cos ** 2)[..., None]
-        ratio = angle / np.maximum(sin, 1e-30)
-        dratio = (dangle - ratio[..., None] * dsin) / np.maximum(sin, 1e-30)[..., None]
-        dweighted = dcross * ratio[..., None, None] + cross[..., None] * dratio[..., None, :]
-        weighted = cross * ratio[..., None]
+        normal = _cross0(ea, eb)
+        dnormal = _cross0(ea[:, None], deb) - _cross0(eb[:, None], dea)
+        sin = np.sqrt(_dot0(normal, normal))
+        inv_sin = 1.0 / np.maximum(sin, 1e-30)
+        dsin = _dot0(normal[:, None], dnormal) * inv_sin
+        cos = _dot0(ea, eb)
+        dcos = _dot0(dea, eb[:, None]) + _dot0(ea[:, None], deb)
+        ratio = np.arctan2(sin, cos) * inv_sin
+        dangle = (cos * dsin - sin * dcos) / (sin ** 2 + cos ** 2)
+        dratio = (dangle - ratio * dsin) * inv_sin
         starts = np.searchsorted(owner, np.arange(n))
-        m = np.add.reduceat(weighted, starts, axis=1)
-        dm = np.add.reduceat(dweighted, starts, axis=1)
-        mn = np.linalg.norm(m, axis=-1)
-        x = m / mn[..., None]
-        dx = (dm - x[..., None] * _dot3(x, dm)[..., None, :]) / mn[..., None, None]
-        p, dp = verts[:, vid], dv[:, vid]
-        r = verts[:, facet].mean(axis=2) - p
-        dr = dv[:, facet].mean(axis=2) - dp
-        zt = np.cross(x, r)
-        dzt = _skew_cross(x, dr) - _skew_cross(r, dx)
-        zn = np.linalg.norm(zt, axis=-1)
-        z = zt / zn[..., None]
-        dz = (dzt - z[..., None] * _dot3(z, dzt)[..., None, :]) / zn[..., None, None]
-        y = np.cross(z, x)
-        dy = _skew_cross(z, dx) - _skew_cross(x, dz)
+        m = np.add.reduceat(normal * ratio, starts, axis=-1)            # [3,T,n]
+        dm = np.add.reduceat(dnormal * ratio + normal[:, None] * dratio, starts, axis=-1)
+        x, dx = _unit_tangent(m, dm)
+        p, dp = V[..., vid], dV[..., vid]
+        r = V[..., facet].mean(axis=-1) - p
+        dr = dV[..., facet].mean(axis=-1) - dp
+        z, dz = _unit_tangent(_cross0(x, r), _cross0(x[:, None], dr) - _cross0(r[:, None], dx))
+        y = _cross0(z, x)
+        dy = _cross0(z[:, None], dx) - _cross0(x[:, None], dz)
         # φ = ½ Σ_i f_i × df_i (a left increment of the frame); p_plate = p_v + F p_o.
-        dphi = 0.5 * (_skew_cross(x, dx) + _skew_cross(y, dy) + _skew_cross(z, dz))
-        po = self.offset_pos[grp["sites"]]
-        dpos = dp + dx * po[None, :, 0, None, None] + dy * po[None, :, 1, None, None] \
-            + dz * po[None, :, 2, None, None]
-        return dphi, dpos
+        dphi = 0.5 * (_cross0(x[:, None], dx) + _cross0(y[:, None], dy) + _cross0(z[:, None], dz))
+        po = self.offset_pos[grp["sites"]].T                              # [3,n]
+        dpos = dp + dx * po[0] + dy * po[1] + dz * po[2]
+        return np.moveaxis(dphi, (0, 1), (2, 3)), np.moveaxis(dpos, (0, 1), (2, 3))
+
+
+def _cross0(a, b):
+    """a × b over axis 0 (component-major arrays, broadcast over the rest)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))
+    np.subtract(a[1] * b[2], a[2] * b[1], out=out[0])
+    np.subtract(a[2] * b[0], a[0] * b[2], out=out[1])
+    np.subtract(a[0] * b[1], a[1] * b[0], out=out[2])
+    return out
+
+
+def _dot0(a, b):
+    """a · b over axis 0 (component-major arrays)."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _unit_tangent(u, du):
+    """u/|u| [3,...] and its derivative along du [3,D,...]."""
+    norm = np.sqrt(_dot0(u, u))
+    x = u / norm
+    return x, (du - x[:, None] * _dot0(x[:, None], du)) / norm
 
 
 # ---------------------------------------------------------------------------------------------
@@ -449,12 +448,12 @@ def _rotation_pull(H, g, quat, target, active, sigma):
     """(log(targetᵀ R) / σ)² on every fitted joint (σ [A] or scalar), in place; H or g may be
     None (that part is not wanted)."""
     r = quat_to_axis_angle(quat_multiply(quat_conjugate(target[:, active]), quat[:, active]))
-    sigma = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (len(active),))[None, :, None, None]
-    jr = right_jacobian_inverse(r) / sigma
+    sigma = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (len(active),))[None, :, None]
     if H is not None:
+        jr = right_jacobian_inverse(r) / sigma[..., None]
         _diagonal_blocks(H)[...] += np.swapaxes(jr, -1, -2) @ jr
-    if g is not None:
-        g[:, 3:] -= (np.swapaxes(jr, -1, -2) @ (r / sigma[..., 0])[..., None]).reshape(len(g), -1)
+    if g is not None:          # J_r⁻¹(r)ᵀ r = r: the gradient needs no Jacobian
+        g[:, 3:] -= (r / sigma ** 2).reshape(len(g), -1)
 
 
 def _hinge_excess(pose, active, sig):
@@ -476,16 +475,17 @@ def _joint_terms(H, g, pose, net_quat, active, pinned, sig, limit_on=None):
     excess = _hinge_excess(pose, active, sig)
     limit_on = excess > 0 if limit_on is None else limit_on
     for h, (joint, axis, sign) in enumerate(_HINGES):
-        if joint not in active:
+        where = np.nonzero((limit_on[:, h] if H is not None else False) | (excess[:, h] > 0))[0]
+        if joint not in active or len(where) == 0:
             continue
         a = active.index(joint)
-        row = sign * right_jacobian_inverse(pose[:, joint])[:, axis, :] / sig["limit"]
+        row = sign * right_jacobian_inverse(pose[where, joint])[:, axis, :] / sig["limit"]
         sl = slice(3 + 3 * a, 6 + 3 * a)
         if H is not None:
-            r = row * limit_on[:, h, None]
-            H[:, sl, sl] += r[:, :, None] * r[:, None, :]
+            r = row * limit_on[where, h, None]
+            H[where, sl, sl] += r[:, :, None] * r[:, None, :]
         if g is not None:
-            g[:, sl] -= row * (np.maximum(excess[:, h], 0) / sig["limit"])[:, None]
+            g[where, sl] -= row * (np.maximum(excess[where, h], 0) / sig["limit"])[:, None]
 
 
 def _plate_terms(problem, H, g, state, jac, obs, valid, sig, scale, loss):

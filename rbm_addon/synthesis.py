@@ -13,8 +13,19 @@ from .tracks import RigidBodyTracks
 
 
 def _unit(v):
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    n = np.sqrt(np.einsum("...c,...c->...", v, v))[..., None]
     return v / np.maximum(n, 1e-12)
+
+
+def cross(a, b):
+    """a × b over the last axis (both [...,3]); faster than ``np.cross`` on small stacks."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    np.subtract(a1 * b2, a2 * b1, out=out[..., 0])
+    np.subtract(a2 * b0, a0 * b2, out=out[..., 1])
+    np.subtract(a0 * b1, a1 * b0, out=out[..., 2])
+    return out
 
 
 def mwa_normals(vertices, corners, owner, count):
@@ -25,12 +36,12 @@ def mwa_normals(vertices, corners, owner, count):
     output row of each face; ``count`` the number of output normals. Returns [T,count,3]:
     normalise(Σ_f α_f n̂_f), α_f the face's interior angle at the vertex.
     """
-    v, a, b = (vertices[:, corners[:, k]] for k in range(3))
-    ea, eb = a - v, b - v
-    cross = np.cross(ea, eb)
-    sin = np.linalg.norm(cross, axis=-1, keepdims=True)  # |ea||eb| sin α
-    angle = np.arctan2(sin, np.sum(ea * eb, axis=-1, keepdims=True))
-    weighted = cross * (angle / np.maximum(sin, 1e-30))  # α · unit face normal
+    face = vertices[:, corners]                            # [T,P,3 corners,3]
+    ea, eb = face[:, :, 1] - face[:, :, 0], face[:, :, 2] - face[:, :, 0]
+    normal = cross(ea, eb)
+    sin = np.sqrt(np.einsum("tpc,tpc->tp", normal, normal))  # |ea||eb| sin α
+    angle = np.arctan2(sin, np.einsum("tpc,tpc->tp", ea, eb))
+    weighted = normal * (angle / np.maximum(sin, 1e-30))[..., None]  # α · unit face normal
     starts = np.searchsorted(owner, np.arange(count))
     return _unit(np.add.reduceat(weighted, starts, axis=1))
 
@@ -46,8 +57,8 @@ def site_frames(vertices, binding, local):
     x = mwa_normals(vertices, local(binding.incident_corners), binding.incident_site, n)
     p = vertices[:, local(binding.vertex_ids)]
     centroid = vertices[:, local(binding.facet_corners)].mean(axis=2)
-    z = _unit(np.cross(x, centroid - p))
-    y = np.cross(z, x)
+    z = _unit(cross(x, centroid - p))
+    y = cross(z, x)
     return np.stack([x, y, z], axis=-1), p
 
 
@@ -59,8 +70,8 @@ def plate_poses(ring_vertices, binding, layout):
     rot_v, p_v = site_frames(ring_vertices, binding, lambda ids: np.searchsorted(ring, ids))
     r_o = np.stack([s.offset_rotation for s in layout.sites])
     p_o = np.stack([s.offset_translation for s in layout.sites])
-    rot = np.einsum("tnab,nbc->tnac", rot_v, r_o)
-    pos = p_v + np.einsum("tnab,nb->tna", rot_v, p_o)
+    rot = rot_v @ r_o
+    pos = p_v + (rot_v @ p_o[..., None])[..., 0]
     return rot, pos, rot_v
 
 
