@@ -33,10 +33,11 @@ from .body import JOINT_NAMES, NUM_JOINTS
 from .errors import RbmInputError
 from .rotations import (axis_angle_to_quat, quat_conjugate, quat_continuous, quat_multiply,
                         quat_normalize, quat_to_axis_angle, quat_to_matrix)
-from .synthesis import plate_poses
+from .synthesis import cross, plate_poses
 from .tracks import SmplMotion
 
 CHUNK_FRAMES = 256
+SHARE_HZ = 15.0     # linearisations per second of take (share_frames)
 BETA_FRAMES = 128
 MAX_STEP_RAD = 0.5
 MAX_STEP_M = 0.2
@@ -89,24 +90,6 @@ DEFAULT_ITERATIONS = 3
 
 # ---------------------------------------------------------------------------------------------
 # small rotation helpers
-
-
-def _skew_cross(a, b):
-    """a × b over axis -2 of ``b`` [...,3,D] with ``a`` [...,3] or [...,3,D]."""
-    if a.ndim == b.ndim - 1:
-        a = a[..., None]
-    return np.stack([a[..., 1, :] * b[..., 2, :] - a[..., 2, :] * b[..., 1, :],
-                     a[..., 2, :] * b[..., 0, :] - a[..., 0, :] * b[..., 2, :],
-                     a[..., 0, :] * b[..., 1, :] - a[..., 1, :] * b[..., 0, :]], axis=-2)
-
-
-def _dot3(a, b):
-    """a · b over axis -2 ([...,3,D] · [...,3] or [...,3,D]) -> [...,D]."""
-    if a.ndim == b.ndim - 1:
-        a = a[..., None]
-    if b.ndim == a.ndim - 1:
-        b = b[..., None]
-    return np.sum(a * b, axis=-2)
 
 
 def _skew(v):
@@ -283,7 +266,7 @@ class PlateProblem:
         site, joint = self.rigid_pairs
         g = g_rot[:, joint]                                                 # [T,Q,3,3]
         lever = pos[:, site] - joints[:, joint]                             # [T,Q,3]
-        dp = np.cross(np.swapaxes(g, -1, -2), lever[:, :, None, :])         # [T,Q,c,3]
+        dp = cross(np.swapaxes(g, -1, -2), lever[:, :, None, :])         # [T,Q,c,3]
         g = np.swapaxes(g, 1, 2).reshape(t, 3, -1)                          # [T,3,3Q]
         dp = np.moveaxis(dp, 3, 1).reshape(t, 3, -1)
         out = []
@@ -323,52 +306,69 @@ class PlateProblem:
         a = a.reshape(t, n_ext, count, 3)
         # dV_e / dδ_{g,c} = (G_g e_c) × a_{e,g}; slot s of ext vertex e is its site's s-th joint.
         gsel = g_rot[:, grp["joints"][grp["ext_site"]]]                   # [T,n_ext,count,3,3]
-        dv = np.cross(np.moveaxis(gsel, -1, -2), a[..., None, :])          # [T,n_ext,count,c,3]
+        dv = cross(np.moveaxis(gsel, -1, -2), a[..., None, :])          # [T,n_ext,count,c,3]
         dv = np.moveaxis(dv, -1, 2).reshape(t, n_ext, 3, count * 3)       # [T,n_ext,3,D]
         verts = state["vertices"][:, grp["ext"]]
         return self._frame_tangents(grp, verts, dv)
 
     def _frame_tangents(self, grp, verts, dv):
+        """Forward-mode derivative of the plates' frames (Eq. 1) and positions (Eq. 2) along the
+        ring-vertex directions ``dv`` [T,n_ext,3,D]; computed component-major ([3,D,T,...]
+        arrays, so every operation runs over long contiguous rows)."""
         corners, owner, vid, facet = grp["corners"], grp["owner"], grp["vid"], grp["facet"]
         n = len(vid)
-        v, a, b = (verts[:, corners[:, k]] for k in range(3))
-        dvv, da, db = (dv[:, corners[:, k]] for k in range(3))
+        V = np.moveaxis(verts, -1, 0)                                   # [3,T,E]
+        dV = np.moveaxis(dv, (2, 3), (0, 1))                            # [3,D,T,E]
+        v, a, b = (V[..., corners[:, k]] for k in range(3))             # [3,T,P]
+        dvv, da, db = (dV[..., corners[:, k]] for k in range(3))        # [3,D,T,P]
         ea, eb = a - v, b - v
         dea, deb = da - dvv, db - dvv
-        cross = np.cross(ea, eb)
-        dcross = _skew_cross(ea, deb) - _skew_cross(eb, dea)
-        sin = np.linalg.norm(cross, axis=-1)
-        dsin = _dot3(cross, dcross) / np.maximum(sin, 1e-30)[..., None]
-        cos = np.sum(ea * eb, axis=-1)
-        dcos = _dot3(dea, eb) + _dot3(ea, deb)
-        angle = np.arctan2(sin, cos)
-        dangle = (cos[..., None] * dsin - sin[..., None] * dcos) / (sin ** 2 + cos ** 2)[..., None]
-        ratio = angle / np.maximum(sin, 1e-30)
-        dratio = (dangle - ratio[..., None] * dsin) / np.maximum(sin, 1e-30)[..., None]
-        dweighted = dcross * ratio[..., None, None] + cross[..., None] * dratio[..., None, :]
-        weighted = cross * ratio[..., None]
+        normal = _cross0(ea, eb)
+        dnormal = _cross0(ea[:, None], deb) - _cross0(eb[:, None], dea)
+        sin = np.sqrt(_dot0(normal, normal))
+        inv_sin = 1.0 / np.maximum(sin, 1e-30)
+        dsin = _dot0(normal[:, None], dnormal) * inv_sin
+        cos = _dot0(ea, eb)
+        dcos = _dot0(dea, eb[:, None]) + _dot0(ea[:, None], deb)
+        ratio = np.arctan2(sin, cos) * inv_sin
+        dangle = (cos * dsin - sin * dcos) / (sin ** 2 + cos ** 2)
+        dratio = (dangle - ratio * dsin) * inv_sin
         starts = np.searchsorted(owner, np.arange(n))
-        m = np.add.reduceat(weighted, starts, axis=1)
-        dm = np.add.reduceat(dweighted, starts, axis=1)
-        mn = np.linalg.norm(m, axis=-1)
-        x = m / mn[..., None]
-        dx = (dm - x[..., None] * _dot3(x, dm)[..., None, :]) / mn[..., None, None]
-        p, dp = verts[:, vid], dv[:, vid]
-        r = verts[:, facet].mean(axis=2) - p
-        dr = dv[:, facet].mean(axis=2) - dp
-        zt = np.cross(x, r)
-        dzt = _skew_cross(x, dr) - _skew_cross(r, dx)
-        zn = np.linalg.norm(zt, axis=-1)
-        z = zt / zn[..., None]
-        dz = (dzt - z[..., None] * _dot3(z, dzt)[..., None, :]) / zn[..., None, None]
-        y = np.cross(z, x)
-        dy = _skew_cross(z, dx) - _skew_cross(x, dz)
+        m = np.add.reduceat(normal * ratio, starts, axis=-1)            # [3,T,n]
+        dm = np.add.reduceat(dnormal * ratio + normal[:, None] * dratio, starts, axis=-1)
+        x, dx = _unit_tangent(m, dm)
+        p, dp = V[..., vid], dV[..., vid]
+        r = V[..., facet].mean(axis=-1) - p
+        dr = dV[..., facet].mean(axis=-1) - dp
+        z, dz = _unit_tangent(_cross0(x, r), _cross0(x[:, None], dr) - _cross0(r[:, None], dx))
+        y = _cross0(z, x)
+        dy = _cross0(z[:, None], dx) - _cross0(x[:, None], dz)
         # φ = ½ Σ_i f_i × df_i (a left increment of the frame); p_plate = p_v + F p_o.
-        dphi = 0.5 * (_skew_cross(x, dx) + _skew_cross(y, dy) + _skew_cross(z, dz))
-        po = self.offset_pos[grp["sites"]]
-        dpos = dp + dx * po[None, :, 0, None, None] + dy * po[None, :, 1, None, None] \
-            + dz * po[None, :, 2, None, None]
-        return dphi, dpos
+        dphi = 0.5 * (_cross0(x[:, None], dx) + _cross0(y[:, None], dy) + _cross0(z[:, None], dz))
+        po = self.offset_pos[grp["sites"]].T                              # [3,n]
+        dpos = dp + dx * po[0] + dy * po[1] + dz * po[2]
+        return np.moveaxis(dphi, (0, 1), (2, 3)), np.moveaxis(dpos, (0, 1), (2, 3))
+
+
+def _cross0(a, b):
+    """a × b over axis 0 (component-major arrays, broadcast over the rest)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))
+    np.subtract(a[1] * b[2], a[2] * b[1], out=out[0])
+    np.subtract(a[2] * b[0], a[0] * b[2], out=out[1])
+    np.subtract(a[0] * b[1], a[1] * b[0], out=out[2])
+    return out
+
+
+def _dot0(a, b):
+    """a · b over axis 0 (component-major arrays)."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _unit_tangent(u, du):
+    """u/|u| [3,...] and its derivative along du [3,D,...]."""
+    norm = np.sqrt(_dot0(u, u))
+    x = u / norm
+    return x, (du - x[:, None] * _dot0(x[:, None], du)) / norm
 
 
 # ---------------------------------------------------------------------------------------------
@@ -435,34 +435,57 @@ def smooth_motion(pose, trans, active, fps, cutoff_hz, free):
     return pose, trans
 
 
+def _diagonal_blocks(H):
+    """The 3×3 diagonal blocks of the joints in H [T,n,n] (after the translation's) as a
+    writeable view [T,A,3,3]."""
+    st = H.strides
+    count = (H.shape[1] - 3) // 3
+    return np.lib.stride_tricks.as_strided(H[:, 3:, 3:], shape=(H.shape[0], count, 3, 3),
+                                           strides=(st[0], 3 * (st[1] + st[2]), st[1], st[2]))
+
+
 def _rotation_pull(H, g, quat, target, active, sigma):
-    """(log(targetᵀ R) / σ)² on every fitted joint (σ [A] or scalar), in place."""
+    """(log(targetᵀ R) / σ)² on every fitted joint (σ [A] or scalar), in place; H or g may be
+    None (that part is not wanted)."""
     r = quat_to_axis_angle(quat_multiply(quat_conjugate(target[:, active]), quat[:, active]))
-    sigma = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (len(active),))[None, :, None, None]
-    jr = right_jacobian_inverse(r) / sigma
-    blk = np.einsum("taji,tajk->taik", jr, jr)
-    grd = -np.einsum("taji,taj->tai", jr, r / sigma[..., 0])
-    for a in range(len(active)):
-        sl = slice(3 + 3 * a, 6 + 3 * a)
-        H[:, sl, sl] += blk[:, a]
-        g[:, sl] += grd[:, a]
+    sigma = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (len(active),))[None, :, None]
+    if H is not None:
+        jr = right_jacobian_inverse(r) / sigma[..., None]
+        _diagonal_blocks(H)[...] += np.swapaxes(jr, -1, -2) @ jr
+    if g is not None:          # J_r⁻¹(r)ᵀ r = r: the gradient needs no Jacobian
+        g[:, 3:] -= (r / sigma ** 2).reshape(len(g), -1)
 
 
-def _joint_terms(H, g, pose, net_quat, active, pinned, sig):
+def _hinge_excess(pose, active, sig):
+    """Hyperextension beyond the margin (rad, > 0 when the limit acts) [T,len(_HINGES)]; −inf
+    for a hinge joint that is not fitted."""
+    out = np.full((len(pose), len(_HINGES)), -np.inf)
+    for h, (joint, axis, sign) in enumerate(_HINGES):
+        if joint in active:
+            out[:, h] = sign * pose[:, joint, axis] - sig["margin"]
+    return out
+
+
+def _joint_terms(H, g, pose, net_quat, active, pinned, sig, limit_on=None):
     """Prior (closeness to the network; ``pinned`` [A]: the joint carries a plate's segment)
-    and hinge limits, on every fitted joint, in place."""
+    and hinge limits, on every fitted joint, in place. H or g may be None; ``limit_on``
+    [T,len(_HINGES)] says where a limit's curvature enters H (default: where it acts)."""
     _rotation_pull(H, g, axis_angle_to_quat(pose), net_quat, active,
                    np.where(pinned, sig["prior"], sig["prior_free"]))
-    for joint, axis, sign in _HINGES:
-        if joint not in active:
+    excess = _hinge_excess(pose, active, sig)
+    limit_on = excess > 0 if limit_on is None else limit_on
+    for h, (joint, axis, sign) in enumerate(_HINGES):
+        where = np.nonzero((limit_on[:, h] if H is not None else False) | (excess[:, h] > 0))[0]
+        if joint not in active or len(where) == 0:
             continue
         a = active.index(joint)
-        theta = pose[:, joint]
-        excess = sign * theta[:, axis] - sig["margin"]
-        row = sign * right_jacobian_inverse(theta)[:, axis, :] / sig["limit"] * (excess > 0)[:, None]
+        row = sign * right_jacobian_inverse(pose[where, joint])[:, axis, :] / sig["limit"]
         sl = slice(3 + 3 * a, 6 + 3 * a)
-        H[:, sl, sl] += row[:, :, None] * row[:, None, :]
-        g[:, sl] -= row * (np.maximum(excess, 0) / sig["limit"])[:, None]
+        if H is not None:
+            r = row * limit_on[where, h, None]
+            H[where, sl, sl] += r[:, :, None] * r[:, None, :]
+        if g is not None:
+            g[where, sl] -= row * (np.maximum(excess[where, h], 0) / sig["limit"])[:, None]
 
 
 def _plate_terms(problem, H, g, state, jac, obs, valid, sig, scale, loss):
@@ -491,6 +514,69 @@ def _plate_terms(problem, H, g, state, jac, obs, valid, sig, scale, loss):
     H += np.swapaxes(rows32, 1, 2) @ rows32
     g -= (np.swapaxes(rows, 1, 2) @ res[..., None])[..., 0]
     return weight, rows, res
+
+
+def share_frames(fps):
+    """Frames that share one linearisation (:func:`_pose_step`): 1/:data:`SHARE_HZ` s of take."""
+    return max(1, int(round(fps / SHARE_HZ)))
+
+
+def _pose_step(problem, state, shaped, rest, obs, valid, pose, net_quat, pinned, sig, scale,
+               loss, share):
+    """One Gauss-Newton step of every frame of a chunk, the Jacobian and the normal matrix shared
+    by runs of ≤ ``share`` consecutive frames that see the same plates (docs/refine.md, "Shared
+    linearisation"): each
+    run's first frame (its anchor) gives the plates' Jacobians and H (the IRLS weights averaged
+    over the run, the priors at the anchor, a hinge's curvature wherever the run hits it); every
+    frame keeps its own residuals, weights, rotation-residual map J_r⁻¹Rᵀ and prior gradient, so
+    the step of frame t is H_anchor⁻¹ g_t. With ``share`` 1 this is the exact step."""
+    m, n, used = len(pose), problem.num_unknowns, problem.used
+    r_pos, r_rot = plate_residuals(state, *obs)
+    norm = np.sqrt(np.sum((r_pos / sig["pos"]) ** 2, -1) + np.sum((r_rot / sig["rot"]) ** 2, -1))
+    weight = _robust(norm, scale, loss) * valid                                 # [m,N]
+    anchors, run, slot = _runs_of(valid, share)
+    counts = np.bincount(run)[:, None]
+    w_run = np.add.reduceat(weight, anchors, axis=0) / counts
+    jac = problem.jacobians({k: v[anchors] for k, v in state.items()}, shaped, rest)
+    dlog = right_jacobian_inverse(r_rot[:, used]) @ np.swapaxes(state["plate_rot"][:, used], -1, -2)
+    rows = np.zeros((len(anchors), 6 * len(used), n), dtype=np.float32)
+    g = np.zeros((m, n))
+    for k, i in enumerate(used):
+        jrot, jpos = jac[i]
+        sw = np.sqrt(w_run[:, i])[:, None, None]
+        a = np.concatenate([jpos / sig["pos"], (dlog[anchors, k] @ jrot) / sig["rot"]], axis=1) * sw
+        # g_t = −J_anchorᵀ W_t r_t: the position rows as they are, the rotation rows through
+        # this frame's own J_r⁻¹Rᵀ.
+        e_pos = r_pos[:, i] * (weight[:, i, None] / sig["pos"] ** 2)
+        e_rot = (np.swapaxes(dlog[:, k], -1, -2) @ r_rot[:, i, :, None])[..., 0] \
+            * (weight[:, i, None] / sig["rot"] ** 2)
+        grad = (np.swapaxes(jpos, 1, 2)[run] @ e_pos[..., None]
+                + np.swapaxes(jrot, 1, 2)[run] @ e_rot[..., None])[..., 0]
+        for ia, ca, na in problem.runs[i]:
+            rows[:, 6 * k:6 * k + 6, ca:ca + na] = a[:, :, ia:ia + na]
+            g[:, ca:ca + na] -= grad[:, ia:ia + na]
+    H = (np.swapaxes(rows, 1, 2) @ rows).astype(np.float64)
+    limit_on = np.maximum.reduceat(_hinge_excess(pose, problem.active, sig) > 0, anchors, axis=0)
+    _joint_terms(H, None, pose[anchors], net_quat[anchors], problem.active, pinned, sig, limit_on)
+    _joint_terms(None, g, pose, net_quat, problem.active, pinned, sig)
+    rhs = np.zeros((len(anchors), n, share))
+    rhs[run, :, slot] = g
+    return np.linalg.solve(H, rhs)[run, :, slot]
+
+
+def _runs_of(valid, share):
+    """Runs of at most ``share`` consecutive frames that see the same plates (a plate appearing
+    or vanishing starts a new run, so no run's H holds a plate some of its frames lack):
+    the first frame of each run, each frame's run and its place in it."""
+    m = len(valid)
+    frame = np.arange(m)
+    change = np.ones(m, dtype=bool)
+    change[1:] = np.any(valid[1:] != valid[:-1], axis=1)
+    since = frame - np.maximum.accumulate(np.where(change, frame, 0))
+    first = change | (since % share == 0)
+    anchors = np.nonzero(first)[0]
+    run = np.cumsum(first) - 1
+    return anchors, run, frame - anchors[run]
 
 
 def _apply_step(pose, trans, delta, active):
@@ -573,14 +659,15 @@ def _beta_step(problem, betas, pose, trans, obs, valid, net_quat, pinned, sig, s
 
 
 def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progress=None,
-           binding=None, context=(0, 0)) -> SmplMotion:
+           binding=None, context=(0, 0), share=None) -> SmplMotion:
     """Fit ``motion`` (the network's, on ``body``) to every valid plate of ``tracks`` (calibrated
     virtual-RBM tracks of ``layout``, at the motion's fps and frames); returns the refined
     SmplMotion (docs/refine.md). ``weights``: :class:`RefineWeights`; ``iterations``: pose
     Gauss-Newton iterations (default :data:`DEFAULT_ITERATIONS`); ``progress(fraction, text)``;
     ``binding``: ``layout.bind(body)`` to reuse; ``context`` (before, after): that many frames at
     each end are held fixed (already refined neighbours of a block; they still enter the
-    temporal term). ``metadata["refine"]`` holds per-plate residuals (mm, degrees) and weights
+    temporal term); ``share``: frames per shared linearisation (default :func:`share_frames`
+    of the fps; 1 = every frame its own). ``metadata["refine"]`` holds per-plate residuals (mm, degrees) and weights
     per frame, and ``metadata["warnings"]`` names plates the fit had to down-weight.
     """
     w = weights or RefineWeights()
@@ -610,7 +697,7 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
     betas[:len(motion.betas)] = motion.betas
     net_quat = axis_angle_to_quat(motion.poses)
     beta_after = set(range(min(w.beta_iterations, iterations))) if w.betas > 0 else set()
-    n = problem.num_unknowns
+    share = share_frames(motion.fps) if share is None else int(share)
     for it in range(iterations if active else 0):
         scale = w.loss_scale * _anneal(w.loss_anneal, it, iterations)
         shaped = body.shaped_vertices(betas, problem.binding.ring_ids)[0]
@@ -622,13 +709,8 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
             if len(sel) == 0:
                 continue
             st = problem.forward(betas, pose[sel], trans[sel])
-            jac = problem.jacobians(st, shaped, rest)
-            H = np.zeros((len(sel), n, n))
-            g = np.zeros((len(sel), n))
-            _plate_terms(problem, H, g, st, jac, (obs_rot[sel], obs_pos[sel]), valid[sel], sig,
-                         scale, w.loss)
-            _joint_terms(H, g, pose[sel], net_quat[sel], active, pinned, sig)
-            delta = np.linalg.solve(H, g[..., None])[..., 0]
+            delta = _pose_step(problem, st, shaped, rest, (obs_rot[sel], obs_pos[sel]), valid[sel],
+                               pose[sel], net_quat[sel], pinned, sig, scale, w.loss, share)
             new_pose[sel], new_trans[sel] = _apply_step(pose[sel], trans[sel], delta, active)
             say((it + e / frames) / (iterations + 1), f"refine: iteration {it + 1}/{iterations}, "
                 f"frame {e}/{frames}")
