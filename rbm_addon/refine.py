@@ -38,7 +38,7 @@ from .tracks import SmplMotion
 
 CHUNK_FRAMES = 256
 SHARE_HZ = 15.0     # linearisations per second of take (share_frames)
-BETA_FRAMES = 128
+BETA_FRAMES = 64
 MAX_STEP_RAD = 0.5
 MAX_STEP_M = 0.2
 # (joint, axis, sign): sign * θ[axis] > limit is hyperextension (knee flexes about +x; the left
