@@ -13,10 +13,11 @@ rotations of the joints some plate depends on, as right-multiplied increments R 
 with analytic Jacobians through the kinematic tree: a plate rides rigidly with every joint
 that is an ancestor of all the joints skinning its vertex one-ring (dφ = G_j δ, dp = G_j δ ×
 (p − J_j)); only the joints that skin part of a ring go through the derivative of the Eq. 1
-frame (MWA normal, reference direction). Each frame's normal equations are solved at once
-for all frames of a chunk (``np.linalg.solve`` on [T, n, n] stacks); the temporal term enters
-as one block-Jacobi sweep per iteration (the neighbours held at their current values, the
-diagonal over-weighted so that the sweep is stable). Robustness: IRLS with a Cauchy (or
+frame (MWA normal, reference direction). Runs of a few consecutive frames share one
+linearisation (the Jacobian and normal matrix of their first frame; every frame its own
+residuals and gradient), and all runs of a chunk are solved at once (``np.linalg.solve`` on
+[runs, n, n] stacks); the temporal term is an acceleration-penalised smoother after each
+iteration. Robustness: IRLS with a Cauchy (or
 Huber) weight per plate and frame, on a scale that shrinks over the iterations. β is updated
 between pose iterations by a Gauss-Newton step on a frame subsample (Jacobian by forward
 differences of the same forward model). Pose-corrective blend shapes (a user's SMPL) are in
