@@ -93,22 +93,26 @@ DEFAULT_ITERATIONS = 3
 # small rotation helpers
 
 
-def _skew(v):
-    z = np.zeros_like(v[..., 0])
-    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1),
-                     np.stack([v[..., 2], z, -v[..., 0]], -1),
-                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
-
-
 def right_jacobian_inverse(r):
-    """J_r⁻¹(r) [...,3,3]: d log(R exp(δ)) / dδ at δ = 0 for R = exp(r) (r [...,3], |r| < π)."""
-    theta = np.linalg.norm(r, axis=-1)[..., None, None]
+    """J_r⁻¹(r) [...,3,3]: d log(R exp(δ)) / dδ at δ = 0 for R = exp(r) (r [...,3], |r| < π):
+    I + ½[r]× + c(θ)[r]×², written out as (1 − cθ²) I + ½[r]× + c r rᵀ."""
+    theta2 = np.einsum("...c,...c->...", r, r)
+    theta = np.sqrt(theta2)
     th = np.clip(theta, 1e-12, math.pi - 1e-3)
-    small = theta < 1e-4
-    coef = np.where(small, 1.0 / 12.0 + theta ** 2 / 720.0,
+    coef = np.where(theta < 1e-4, 1.0 / 12.0 + theta2 / 720.0,
                     1.0 / th ** 2 - (1.0 + np.cos(th)) / (2.0 * th * np.sin(th)))
-    k = _skew(r)
-    return np.eye(3) + 0.5 * k + coef * (k @ k)
+    out = coef[..., None, None] * (r[..., :, None] * r[..., None, :])
+    diag = 1.0 - coef * theta2
+    half = 0.5 * r
+    for i in range(3):
+        out[..., i, i] += diag
+    out[..., 0, 1] -= half[..., 2]
+    out[..., 0, 2] += half[..., 1]
+    out[..., 1, 0] += half[..., 2]
+    out[..., 1, 2] -= half[..., 0]
+    out[..., 2, 0] -= half[..., 1]
+    out[..., 2, 1] += half[..., 0]
+    return out
 
 
 def _rotvec(rot):
@@ -525,50 +529,51 @@ def share_frames(fps):
 def _pose_step(problem, state, shaped, rest, obs, valid, pose, net_quat, pinned, sig, scale,
                loss, share):
     """One Gauss-Newton step of every frame of a chunk, the Jacobian and the normal matrix shared
-    by runs of ≤ ``share`` consecutive frames that see the same plates (docs/refine.md, "Shared
-    linearisation"): each
-    run's first frame (its anchor) gives the plates' Jacobians and H (the IRLS weights averaged
-    over the run, the priors at the anchor, a hinge's curvature wherever the run hits it); every
-    frame keeps its own residuals, weights, rotation-residual map J_r⁻¹Rᵀ and prior gradient, so
-    the step of frame t is H_anchor⁻¹ g_t. With ``share`` 1 this is the exact step."""
+    by spans of ≤ ``share`` consecutive frames that see the same plates (docs/refine.md, "Shared
+    linearisation"): each span's first frame (its anchor) gives the plates' Jacobians and H (the
+    IRLS weights averaged over the span, the priors at the anchor, a hinge's curvature wherever
+    the span hits it); every frame keeps its own residuals, weights, rotation-residual map
+    J_r⁻¹Rᵀ and prior gradient, so the step of frame t is H_anchor⁻¹ g_t. With ``share`` 1 this
+    is the exact step."""
     m, n, used = len(pose), problem.num_unknowns, problem.used
     r_pos, r_rot = plate_residuals(state, *obs)
     norm = np.sqrt(np.sum((r_pos / sig["pos"]) ** 2, -1) + np.sum((r_rot / sig["rot"]) ** 2, -1))
     weight = _robust(norm, scale, loss) * valid                                 # [m,N]
-    anchors, run, slot = _runs_of(valid, share)
-    counts = np.bincount(run)[:, None]
-    w_run = np.add.reduceat(weight, anchors, axis=0) / counts
+    anchors, span, slot = _spans_of(valid, share)
+    w_span = np.add.reduceat(weight, anchors, axis=0) / np.bincount(span)[:, None]
     jac = problem.jacobians({k: v[anchors] for k, v in state.items()}, shaped, rest)
     dlog = right_jacobian_inverse(r_rot[:, used]) @ np.swapaxes(state["plate_rot"][:, used], -1, -2)
+    # g_t = −J_anchorᵀ W_t r_t, laid out [span, unknown, place in span] (the solve's right-hand
+    # sides): the position rows as they are, the rotation rows through this frame's J_r⁻¹Rᵀ.
+    scaled = np.zeros((len(anchors), share, len(used), 6))
+    scaled[span, slot, :, :3] = r_pos[:, used] * (weight[:, used, None] / sig["pos"] ** 2)
+    scaled[span, slot, :, 3:] = (np.swapaxes(dlog, -1, -2) @ r_rot[:, used, :, None])[..., 0] \
+        * (weight[:, used, None] / sig["rot"] ** 2)
     rows = np.zeros((len(anchors), 6 * len(used), n), dtype=np.float32)
-    g = np.zeros((m, n))
+    rhs = np.zeros((len(anchors), n, share))
     for k, i in enumerate(used):
         jrot, jpos = jac[i]
-        sw = np.sqrt(w_run[:, i])[:, None, None]
+        sw = np.sqrt(w_span[:, i])[:, None, None]
         a = np.concatenate([jpos / sig["pos"], (dlog[anchors, k] @ jrot) / sig["rot"]], axis=1) * sw
-        # g_t = −J_anchorᵀ W_t r_t: the position rows as they are, the rotation rows through
-        # this frame's own J_r⁻¹Rᵀ.
-        e_pos = r_pos[:, i] * (weight[:, i, None] / sig["pos"] ** 2)
-        e_rot = (np.swapaxes(dlog[:, k], -1, -2) @ r_rot[:, i, :, None])[..., 0] \
-            * (weight[:, i, None] / sig["rot"] ** 2)
-        grad = (np.swapaxes(jpos, 1, 2)[run] @ e_pos[..., None]
-                + np.swapaxes(jrot, 1, 2)[run] @ e_rot[..., None])[..., 0]
-        for ia, ca, na in problem.runs[i]:
+        grad = np.swapaxes(np.concatenate([jpos, jrot], axis=1), 1, 2) \
+            @ np.swapaxes(scaled[:, :, k], 1, 2)                              # [span,n_s,share]
+        for ia, ca, na in problem.runs[i]:          # the chain's runs of consecutive columns
             rows[:, 6 * k:6 * k + 6, ca:ca + na] = a[:, :, ia:ia + na]
-            g[:, ca:ca + na] -= grad[:, ia:ia + na]
+            rhs[:, ca:ca + na] -= grad[:, ia:ia + na]
+    # AᵀA in single precision (a Gauss-Newton step needs no more; the gradient and solve are double)
     H = (np.swapaxes(rows, 1, 2) @ rows).astype(np.float64)
     limit_on = np.maximum.reduceat(_hinge_excess(pose, problem.active, sig) > 0, anchors, axis=0)
     _joint_terms(H, None, pose[anchors], net_quat[anchors], problem.active, pinned, sig, limit_on)
-    _joint_terms(None, g, pose, net_quat, problem.active, pinned, sig)
-    rhs = np.zeros((len(anchors), n, share))
-    rhs[run, :, slot] = g
-    return np.linalg.solve(H, rhs)[run, :, slot]
+    prior = np.zeros((m, n))
+    _joint_terms(None, prior, pose, net_quat, problem.active, pinned, sig)
+    rhs[span, :, slot] += prior
+    return np.linalg.solve(H, rhs)[span, :, slot]
 
 
-def _runs_of(valid, share):
-    """Runs of at most ``share`` consecutive frames that see the same plates (a plate appearing
-    or vanishing starts a new run, so no run's H holds a plate some of its frames lack):
-    the first frame of each run, each frame's run and its place in it."""
+def _spans_of(valid, share):
+    """Spans of at most ``share`` consecutive frames that see the same plates (a plate appearing
+    or vanishing starts a new span, so no span's H holds a plate some of its frames lack): the
+    first frame of each span, each frame's span and its place in it."""
     m = len(valid)
     frame = np.arange(m)
     change = np.ones(m, dtype=bool)
@@ -576,8 +581,8 @@ def _runs_of(valid, share):
     since = frame - np.maximum.accumulate(np.where(change, frame, 0))
     first = change | (since % share == 0)
     anchors = np.nonzero(first)[0]
-    run = np.cumsum(first) - 1
-    return anchors, run, frame - anchors[run]
+    span = np.cumsum(first) - 1
+    return anchors, span, frame - anchors[span]
 
 
 def _apply_step(pose, trans, delta, active):
