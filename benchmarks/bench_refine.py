@@ -2,7 +2,8 @@
 [--clip-seconds 20] [--iterations 1 2 3 4]``.
 
 Speed (one thread: OMP/BLAS threads 1, onnxruntime 1): frames of take per second of
-``rbm_addon.refine.refine`` alone, by iterations, on a synthesised take of random smooth motion;
+``rbm_addon.refine.refine`` alone, by iterations and frames per shared linearisation
+(``--share``), on a synthesised take of random smooth motion;
 and of the whole ``solver.solve`` (network + refinement at the default iterations) next to the
 network alone.
 
@@ -34,7 +35,7 @@ from benchmarks.targets import target_line  # noqa: E402
 from rbm_addon import solver  # noqa: E402
 from rbm_addon.body import load_body  # noqa: E402
 from rbm_addon.layout import preset  # noqa: E402
-from rbm_addon.refine import refine  # noqa: E402
+from rbm_addon.refine import refine, share_frames  # noqa: E402
 from rbm_addon.rotations import axis_angle_to_quat, quat_multiply, quat_rotate  # noqa: E402
 from rbm_addon.synthesis import synthesize  # noqa: E402
 from rbm_addon.tracks import RigidBodyTracks, SmplMotion  # noqa: E402
@@ -90,12 +91,19 @@ def validation_clips(body, count, seconds):
     return out
 
 
+def _label(iterations, share):
+    return f"refine, {iterations} it., share {share}"
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="length of the speed take (s at 60 Hz)")
     ap.add_argument("--clips", type=int, default=6)
     ap.add_argument("--clip-seconds", type=float, default=20.0)
     ap.add_argument("--iterations", type=int, nargs="+", default=[1, 2, 3, 4])
+    ap.add_argument("--share", type=int, nargs="+", default=[share_frames(FPS)],
+                    help="frames per shared linearisation to compare (1 = every frame its own; "
+                         "default: the product's, 1/15 s)")
     ap.add_argument("--skip-accuracy", action="store_true")
     args = ap.parse_args(argv)
     body, layout = load_body("open"), preset("rbm-all")
@@ -108,8 +116,9 @@ def main(argv=None):
     print(f"\nspeed, one thread, {frames} take frames ({frames / FPS:.0f} s at 60 Hz), layout rbm-all")
     print(f"{'step':32s} {'s':>8s} {'frames/s':>10s}")
     for it in args.iterations:
-        sec = best_time(lambda: refine(net, tracks, body, layout, iterations=it), 1)
-        print(f"{'refine, ' + str(it) + ' iterations':32s} {sec:8.2f} {frames / sec:10.0f}")
+        for share in args.share:
+            sec = best_time(lambda: refine(net, tracks, body, layout, iterations=it, share=share), 1)
+            print(f"{_label(it, share):32s} {sec:8.2f} {frames / sec:10.0f}")
     sec_net = best_time(lambda: solver.solve(tracks, threads=1, refine=False), 1)
     sec_all = best_time(lambda: solver.solve(tracks, threads=1, body=body), 1)
     print(f"{'solve, network only':32s} {sec_net:8.2f} {frames / sec_net:10.0f}")
@@ -126,17 +135,18 @@ def main(argv=None):
         net = solver.solve(plates, threads=1, refine=False)
         rows.setdefault("network alone", []).append(sequence_errors(body, net, truth))
         for it in args.iterations:
-            out = refine(net, plates, body, layout, iterations=it)
-            rows.setdefault(f"refine, {it} iterations", []).append(sequence_errors(body, out, truth))
+            for share in args.share:
+                out = refine(net, plates, body, layout, iterations=it, share=share)
+                rows.setdefault(_label(it, share), []).append(sequence_errors(body, out, truth))
     total = sum(r["frames"] for r in rows["network alone"])
     print(f"\naccuracy, {len(clips)} validation clips ({total} frames at 60 Hz; "
           f"{', '.join(n for n, _ in clips)}), issue-11 plate corruption, same body model (upper bound)")
-    print(f"{'':24s} {'MPJPE mm':>9s} {'PA-MPJPE':>9s} {'MPJAE body':>11s} {'global deg':>11s} "
+    print(f"{'':32s} {'MPJPE mm':>9s} {'PA-MPJPE':>9s} {'MPJAE body':>11s} {'global deg':>11s} "
           f"{'jitter':>8s} {'(truth)':>8s} {'skate mm':>9s} {'(truth)':>8s} {'worst clip':>10s}")
     for label, rs in rows.items():
         s = summarize(rs)
         worst = max(1000 * r["mpjpe_sum"] / r["frames"] for r in rs)
-        print(f"{label:24s} {s['mpjpe_mm']:9.1f} {s['pa_mpjpe_mm']:9.1f} {s['mpjae_body_deg']:11.2f} "
+        print(f"{label:32s} {s['mpjpe_mm']:9.1f} {s['pa_mpjpe_mm']:9.1f} {s['mpjae_body_deg']:11.2f} "
               f"{s['mpjae_global_deg']:11.2f} {s['jitter']:8.0f} {s['jitter_truth']:8.0f} "
               f"{s['foot_skate_mm']:9.2f} {s['foot_skate_truth_mm']:8.2f} {worst:10.1f}")
     return 0
