@@ -213,7 +213,7 @@ def skin(vertices, weights, rot, pos, rest_joints):
         a[..., 3] = (pos[s:e] - np.einsum("tjab,tjb->tja", rot[s:e], rest[s:e])).transpose(1, 0, 2)
         m = (weights @ a.reshape(n, -1)).reshape(n_v, e - s, 3, 4)
         if vertices.shape[0] == 1:
-            out[s:e] = (m.reshape(n_v, -1, 4) @ homogeneous[:, :, None]).reshape(
+            out[s:e] = (m.reshape(n_v, (e - s) * 3, 4) @ homogeneous[:, :, None]).reshape(
                 n_v, e - s, 3).transpose(1, 0, 2)
         else:
             out[s:e] = (np.einsum("vtcd,tvd->tvc", m[..., :3], vertices[s:e])

@@ -8,7 +8,7 @@ import types
 import numpy as np
 import pytest
 
-from rbm_addon.body import JOINT_NAMES, SMPL_PARENTS, BodyModel, load_body
+from rbm_addon.body import JOINT_NAMES, SMPL_PARENTS, BodyModel, load_body, skin
 from rbm_addon.errors import RbmError, RbmModelError
 from rbm_addon.rotations import axis_angle_to_matrix
 
@@ -316,3 +316,22 @@ def test_pkl_sparse_matrix_claiming_1e5_by_1e5_is_a_model_error(tmp_path, monkey
             pickle.dump(dict(arrays, J_regressor=huge), fh, protocol=2)
     with pytest.raises(RbmModelError, match=r"huge.pkl \[J_regressor\].*shape \(100000, 100000\)"):
         load_body(tmp_path / "huge.pkl")
+
+
+@pytest.mark.parametrize("vertex_frames, count", [(1, 7), (4, 7), (1, 0)])
+def test_skin_matches_a_vertex_by_vertex_blend(vertex_frames, count):
+    """v' = Σ_j w_j (G_j (v − J_j) + p_j), summed by hand per vertex and frame; shared or
+    per-frame rest vertices, and no vertices at all."""
+    rng = np.random.default_rng(3)
+    t, n = 4, 5
+    verts = rng.normal(size=(vertex_frames, count, 3))
+    weights = rng.random((count, n))
+    weights /= np.maximum(weights.sum(axis=1, keepdims=True), 1e-12)
+    rot = axis_angle_to_matrix(rng.normal(size=(t, n, 3)))
+    pos, rest = rng.normal(size=(t, n, 3)), rng.normal(size=(1, n, 3))
+    want = np.zeros((t, count, 3))
+    for f in range(t):
+        for v in range(count):
+            x = verts[min(f, vertex_frames - 1), v]
+            want[f, v] = sum(weights[v, j] * (rot[f, j] @ (x - rest[0, j]) + pos[f, j]) for j in range(n))
+    np.testing.assert_allclose(skin(verts, weights, rot, pos, rest), want, atol=1e-12)
