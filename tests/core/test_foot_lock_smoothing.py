@@ -78,9 +78,10 @@ def test_lock_pins_planted_ankles_and_leaves_the_rest(body, truth):
     rot_a = body.forward(locked.betas, locked.poses, locked.trans, vertex_ids=np.array([0])).rotations
     assert np.degrees(R.geodesic_angle(rot_a[:, ANKLES], rot_b[:, ANKLES])).max() < 1e-6
     # Heights stay (horizontal pinning only; a pin out of reach of the straight leg is pulled in by
-    # at most millimetres); out of contact the ankles follow the input.
-    np.testing.assert_allclose(after[:, ANKLES, 1], before[:, ANKLES, 1], atol=2e-3)
-    assert np.mean(np.abs(after[:, ANKLES, 1] - before[:, ANKLES, 1]) < 1e-9) > 0.99
+    # at most millimetres: on the sample take 31 frames of one straight-legged stance, ≤ 0.5 mm);
+    # out of contact the ankles follow the input.
+    np.testing.assert_allclose(after[:, ANKLES, 1], before[:, ANKLES, 1], atol=1e-3)
+    assert np.mean(np.abs(after[:, ANKLES, 1] - before[:, ANKLES, 1]) < 1e-9) > 0.95
     free = ~np.convolve(contacts[:, 0], np.ones(11), mode="same").astype(bool)
     np.testing.assert_allclose(after[free, 7], before[free, 7], atol=1e-9)
 

@@ -14,6 +14,7 @@ from rbm_addon.calibration import calibrate
 from rbm_addon.errors import RbmInputError
 from rbm_addon.layout import preset
 from rbm_addon.readers import read_tracks
+from rbm_addon.refine import RefineWeights, refine
 from rbm_addon.readers.blocks import C3dBlocks, TracksSource, open_take
 from rbm_addon.rotations import axis_angle_to_matrix, axis_angle_to_quat, quat_to_axis_angle
 from rbm_addon.stream import StreamSolve, resampled_blocks
@@ -221,7 +222,9 @@ def _angles_deg(a, b):
 
 def test_refinement_by_blocks_stays_close_to_the_whole_take_refinement(tmp_path):
     """RefineStep on 5 blocks (context frames held fixed, β from the first block) against
-    refine on the whole take: within a degree at the median, far closer than the network is."""
+    refine on the whole take: with the stream's β the same fit but near the seams; with the
+    whole take's own β (from the whole take, not its first 3 s) a skeleton within 1 cm and far
+    closer than the network is."""
     from rbm_addon.refine_blocks import RefineStep
 
     path = tmp_path / "take100.c3d"
@@ -238,6 +241,12 @@ def test_refinement_by_blocks_stays_close_to_the_whole_take_refinement(tmp_path)
     poses = np.concatenate([b.poses for b in blocks])
     assert sum(len(b.metadata["refine"]["residual_mm"]) for b in blocks) == whole.num_frames
     d, d_net = _angles_deg(poses, whole.poses), _angles_deg(net.poses, whole.poses)
-    assert np.median(d) < 1.5 and np.percentile(d, 99) < 5.0
     assert np.median(d) < 0.25 * np.median(d_net)
+    skeletons = [load_body("open").rest_joints(b)[0] for b in (step.betas, whole.betas)]
+    assert np.linalg.norm(skeletons[0] - skeletons[1], axis=-1).max() < 0.01   # joints within 1 cm
+    same_beta = refine(SmplMotion(step.betas, net.poses, net.trans, net.fps),
+                       resample(cal.apply(tracks), net.fps), load_body("open"), LAYOUT,
+                       weights=RefineWeights(betas=0.0, beta_iterations=0))
+    d = _angles_deg(poses, same_beta.poses)
+    assert np.median(d) < 0.1 and np.percentile(d, 99) < 5.0
     np.testing.assert_allclose(np.concatenate([b.trans for b in blocks]), whole.trans, atol=0.005)
