@@ -51,7 +51,8 @@ def add_prior_terms(H, g, pose, active, jr_inv, take_mean=None, *, hinge=1.0, gr
     knee and elbow; ``groups``, the Gaussian of each group whose joints are all fitted (over all
     training frames); ``within``, the Gaussian of a frame's deviation from ``take_mean`` [24,3]
     (the take's current mean), with the covariance of the training frames' deviations from their
-    take's mean. ``pose`` [T,24,3] local rotation vectors; ``jr_inv(θ)``: d log(exp(θ) exp(δ)) / dδ."""
+    take's mean. ``pose`` [T,24,3] local rotation vectors; ``jr_inv(θ)``: d log(exp(θ) exp(δ)) / dδ.
+    H or g may be None (that part is not wanted)."""
     if not (hinge or groups or within):
         return
     prior = load_prior() if prior is None else prior
@@ -85,11 +86,15 @@ def add_prior_terms(H, g, pose, active, jr_inv, take_mean=None, *, hinge=1.0, gr
         jac = np.zeros((len(pose), len(cols), len(cols)))
         for n, j in enumerate(joints):
             jac[:, 3 * n:3 * n + 3, 3 * n:3 * n + 3] = jr[j]
-        g[:, flat] -= np.einsum("tji,tj->ti", jac, pr)
-        H[:, square, flat] += np.swapaxes(jac, 1, 2) @ (p @ jac)
+        if g is not None:
+            g[:, flat] -= np.einsum("tji,tj->ti", jac, pr)
+        if H is not None:
+            H[:, square, flat] += np.swapaxes(jac, 1, 2) @ (p @ jac)
     for joint, axis, sigma in hinges:
         off = [k for k in range(3) if k != axis]
         sl = slice(col[joint], col[joint] + 3)
         rows = jr[joint][:, off, :] / (hinge * sigma)[None, :, None]             # [T,2,3]
-        H[:, sl, sl] += np.swapaxes(rows, 1, 2) @ rows
-        g[:, sl] -= np.einsum("tki,tk->ti", rows, pose[:, joint, off] / (hinge * sigma))
+        if H is not None:
+            H[:, sl, sl] += np.swapaxes(rows, 1, 2) @ rows
+        if g is not None:
+            g[:, sl] -= np.einsum("tki,tk->ti", rows, pose[:, joint, off] / (hinge * sigma))

@@ -7,11 +7,15 @@ G_smpl_j(t) = G_src_b(t) · G_src_b(rest)^-1 · G_smpl_j(rest), with G_smpl_j(re
 T-pose) and G_src_b(rest) the source frame in the pose where the source skeleton matches the SMPL
 T-pose bone directions. That pose is reached from a reference pose of the source (its T-pose
 frame, else its all-zero pose, else its frame closest to a T-pose) by one root alignment and, per
-joint, the smallest rotation taking its bone direction onto the SMPL one (two directions for the
-pelvis and the chest). Thigh/upper-arm and shin/forearm twists are then set from the take's own
-knee and elbow hinge axes (:func:`fix_hinge_twist`). Local rotations are G_parent^T G_child. Root
-translation is the source root position (the hip-joint centre) scaled by leg length (SMPL /
-source). The result is resampled to 60 Hz (slerp).
+joint, the smallest rotation taking its bone direction onto the SMPL one. Where the skeletons
+define joints differently, only the joints they define alike are matched (docs/motion_corpus.md):
+the torso turns as one so that its hip-centre-to-shoulder-centre line lies along the source's
+(:func:`torso_alignment`), and the collars and thighs, which start at a joint the source places
+elsewhere, are aimed frame by frame at the source's upper-arm head and knee (:func:`aim_bones`).
+Thigh/upper-arm and shin/forearm twists are then set from the take's own knee and elbow hinge
+axes (:func:`fix_hinge_twist`). Local rotations are G_parent^T G_child. Root translation puts
+SMPL's hip-joint centre on the source's, scaled by leg length (SMPL / source). The result is
+resampled to 60 Hz (slerp).
 """
 from __future__ import annotations
 
@@ -19,7 +23,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from rbm_addon.body import JOINT_NAMES, SMPL_PARENTS
+from rbm_addon.body import JOINT_NAMES, SMPL_PARENTS, rigid_transforms
 from rbm_addon.rotations import axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_quat
 from rbm_addon.tracks import SmplMotion, resample_motion
 
@@ -38,6 +42,10 @@ SMPL_DIRECTIONS = {
         ("hip", "knee"), ("knee", "ankle"), ("ankle", "foot"), ("foot", "foot_end"),
         ("collar", "shoulder"), ("shoulder", "elbow"), ("elbow", "wrist"), ("wrist", "hand"))},
 }
+# Bones aimed at the source's next joint from where SMPL's chain puts their start
+# (:func:`aim_bones`): (joint, target) pairs, in groups aimed one after the other.
+AIMED = ((("{s}_hip", "{s}_knee"), ("{s}_collar", "{s}_shoulder")),)
+TORSO = ("pelvis", "spine1", "spine2", "spine3")
 # Tips of the SMPL end joints: 10 cm straight up from the head, 5 cm forward from the toes.
 _END_OFFSETS = {"head_end": ("head", (0, 0.1, 0)), "left_foot_end": ("left_foot", (0, 0, 0.05)),
                 "right_foot_end": ("right_foot", (0, 0, 0.05))}
@@ -129,6 +137,84 @@ def _primary_deviation(ix, rot_pos, smpl):
     return worst
 
 
+def _mid(points, a, b):
+    return 0.5 * (points[a] + points[b])
+
+
+def torso_alignment(ix, ref_pos, smpl, joint):
+    """Source -> SMPL rotation of a torso joint (pelvis, spine1-3) from the joint centres both
+    skeletons define alike: the hip centre H, the shoulder (upper-arm head) centre S and the
+    left-right lines. The spine joints themselves are defined differently (CMU's root sits about
+    10 cm above the hip centre and its spine runs along the back; SMPL's pelvis is 1.7 cm above
+    the hips, its spine inside the body), so their bone directions are not matched one by one:
+    the whole SMPL torso turns so that its H -> S line lies along the source's (the pelvis keeps
+    the hips' left-right line exactly, the spine joints the shoulders'). None when a side is unmapped."""
+    need = ("left_hip", "right_hip", "left_shoulder", "right_shoulder")
+    if any(k not in ix.pos for k in need):
+        return None
+    p = {k: ref_pos[ix.pos[k]] for k in need}
+    up_src = _mid(p, "left_shoulder", "right_shoulder") - _mid(p, "left_hip", "right_hip")
+    up_dst = _mid(smpl, "left_shoulder", "right_shoulder") - _mid(smpl, "left_hip", "right_hip")
+    if joint == "pelvis":
+        return align([p["left_hip"] - p["right_hip"], up_src],
+                     [smpl["left_hip"] - smpl["right_hip"], up_dst])
+    return align([up_src, p["left_shoulder"] - p["right_shoulder"]],
+                 [up_dst, smpl["left_shoulder"] - smpl["right_shoulder"]])
+
+
+def rest_alignments(ix, ref_pos, smpl) -> dict:
+    """Source -> SMPL rotation A_j per SMPL joint the source drives (``ix.orient``), taking the
+    aligned reference pose onto SMPL's T-pose: G_smpl_j(t) = G_src_b(t) (A_j G_src_b(ref))^T.
+    Torso (pelvis, spine1-3): :func:`torso_alignment`; every other joint: its bone directions
+    (``SMPL_DIRECTIONS``; the bones in ``AIMED`` are then turned per frame by :func:`aim_bones`)."""
+    out = {}
+    for name in JOINT_NAMES:
+        if ix.orient.get(name) is None:
+            continue
+        torso = torso_alignment(ix, ref_pos, smpl, name) if name in TORSO else None
+        s_dirs, d_dirs = _pairs(ix, name, ref_pos, smpl)
+        out[name] = torso if torso is not None else (align(s_dirs, d_dirs) if s_dirs else np.eye(3))
+    return out
+
+
+def _world_joints(glob, trans, smpl) -> np.ndarray:
+    """World positions [T,24,3] of the SMPL joints (β = 0) for global rotations ``glob`` [T,24,3,3]."""
+    local = glob.copy()
+    local[:, 1:] = _local(glob)
+    rest = np.array([smpl[n] for n in JOINT_NAMES])[None]
+    return rigid_transforms(SMPL_PARENTS, rest, local)[1] + trans[:, None]
+
+
+def _local(glob):
+    """Rotations [T,23,3,3] of the joints 1-23 relative to their parents: G_parent^T G_child."""
+    return np.einsum("tjba,tjbc->tjac", glob[:, SMPL_PARENTS[1:]], glob[:, 1:])
+
+
+def aim_bones(glob, trans, targets, smpl) -> list:
+    """Turn the bones of ``AIMED`` (in place), frame by frame, to point from where SMPL's own chain
+    puts their joint to the source's next joint (``targets``: SMPL joint name -> [T,3] source
+    position in SMPL's world, i.e. scaled). These bones start at a joint the two skeletons place
+    differently (the source's collar bone starts on the midline, SMPL's 2.3 cm beside it; the open
+    body's hips are 22 cm apart, CMU's 17-19 cm, HDM05's down to 11 cm), so following the source
+    bone's direction would carry the whole limb beside the source's; aimed, the next joint
+    (upper-arm head, knee: joint centres on both) lands on the source's line. Per frame, so that a
+    twist of the source bone about its own axis cannot swing the aimed bone around; the smallest
+    turn (no twist added); the child bones keep their own source directions. Returns the aimed joints."""
+    aimed = []
+    for group in AIMED:
+        world = _world_joints(glob, trans, smpl)
+        for joint_t, target_t in group:
+            for side in ("left", "right"):
+                joint, target = joint_t.format(s=side), target_t.format(s=side)
+                if target not in targets:
+                    continue
+                j = JOINT_NAMES.index(joint)
+                bone = glob[:, j] @ (smpl[target] - smpl[joint])
+                glob[:, j] = swing(bone, targets[target] - world[:, j]) @ glob[:, j]
+                aimed.append(joint)
+    return aimed
+
+
 def reference_pose(src: SourceMotion, ix, smpl):
     """(rotations [J,3,3], positions [J,3], kind): the source pose aligned onto the SMPL T-pose."""
     if src.tpose_rotations is not None:
@@ -195,8 +281,13 @@ def to_smpl_with_tpose(src: SourceMotion, body, fps: float = TARGET_FPS) -> tupl
     ix = _indexed(dialect, src)
     smpl = smpl_points(body)
     ref_rot, ref_pos, kind = reference_pose(src, ix, smpl)
-    root = align(*_pairs(ix, "pelvis", ref_pos, smpl))
+    root = torso_alignment(ix, ref_pos, smpl, "pelvis")
+    root = align(*_pairs(ix, "pelvis", ref_pos, smpl)) if root is None else root
     ref_rot, ref_pos = root @ ref_rot, ref_pos @ root.T
+
+    src_pts = {k: ref_pos[v] for k, v in ix.pos.items()}
+    scale = leg_length(smpl) / leg_length(src_pts)
+    aligned = rest_alignments(ix, ref_pos, smpl)
 
     t = src.num_frames
     rotations, positions = src.rotations, src.positions
@@ -206,23 +297,18 @@ def to_smpl_with_tpose(src: SourceMotion, body, fps: float = TARGET_FPS) -> tupl
     glob = np.empty((len(rotations), 24, 3, 3))
     for j, name in enumerate(JOINT_NAMES):
         b = ix.orient.get(name)
-        s_dirs, d_dirs = _pairs(ix, name, ref_pos, smpl) if b is not None else ([], [])
         if b is None:
             glob[:, j] = glob[:, SMPL_PARENTS[j]]
             continue
-        rest = (align(s_dirs, d_dirs) if s_dirs else np.eye(3)) @ ref_rot[b]
-        glob[:, j] = rotations[:, b] @ rest.T
-    fixed = fix_hinge_twist(glob, smpl, frames=t)
-    local = np.einsum("tjba,tjbc->tjac", glob[:, SMPL_PARENTS[1:]], glob[:, 1:])
-    poses = np.concatenate([matrix_to_axis_angle(glob[:, :1]), matrix_to_axis_angle(local)], axis=1)
-
-    src_pts = {k: ref_pos[v] for k, v in ix.pos.items()}
-    scale = leg_length(smpl) / leg_length(src_pts)
+        glob[:, j] = rotations[:, b] @ (aligned[name] @ ref_rot[b]).T
     # The hip-joint centre is where every dialect agrees (roots sit anywhere above it): place the
     # SMPL hip centre at the scaled source hip centre.
     src_mid = 0.5 * (positions[:, ix.pos["left_hip"]] + positions[:, ix.pos["right_hip"]])
     smpl_mid = 0.5 * (smpl["left_hip"] + smpl["right_hip"]) - smpl["pelvis"]
     trans = scale * src_mid - smpl["pelvis"] - glob[:, 0] @ smpl_mid
+    aim_bones(glob, trans, {k: scale * positions[:, v] for k, v in ix.pos.items()}, smpl)
+    fixed = fix_hinge_twist(glob, smpl, frames=t)
+    poses = np.concatenate([matrix_to_axis_angle(glob[:, :1]), matrix_to_axis_angle(_local(glob))], axis=1)
     meta = {**src.metadata, "dialect": src.dialect, "source_fps": src.fps, "rest_reference": kind,
             "hinge_twist_fixed": ",".join(fixed), "translation_scale": scale,
             "metres_per_unit": src.metres_per_unit}
