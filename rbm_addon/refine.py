@@ -91,8 +91,8 @@ class RefineWeights:
     limit_deg: float = 1.0
     limit_margin_deg: float = 5.0
     hinge: float = 1.0
-    anatomy: float = 3.0
-    anatomy_within: float = 4.0
+    anatomy: float = 2.0
+    anatomy_within: float = 0.0
     smooth_hz: float = 12.0
     betas: float = 0.3
     beta_iterations: int = 2

@@ -248,17 +248,5 @@ def test_refinement_by_blocks_stays_close_to_the_whole_take_refinement(tmp_path)
                        resample(cal.apply(tracks), net.fps), load_body("open"), LAYOUT,
                        weights=RefineWeights(betas=0.0, beta_iterations=0))
     d = _angles_deg(poses, same_beta.poses)
-    # The within-take prior (docs/refine.md) pulls each block towards its own mean, not the take's.
-    assert np.median(d) < 1.0 and np.percentile(d, 99) < 5.0
-    # Without it, the same fit but near the seams.
-    step = RefineStep(LAYOUT, weights=RefineWeights(anatomy_within=0))
-    src = open_take(str(path), LAYOUT)
-    poses = np.concatenate([b.poses for b in StreamSolve(src, prepare=cal.apply, threads=1, steps=[step],
-                                                         windows_per_block=5).motion_blocks()])
-    src.close()
-    same_beta = refine(SmplMotion(step.betas, net.poses, net.trans, net.fps),
-                       resample(cal.apply(tracks), net.fps), load_body("open"), LAYOUT,
-                       weights=RefineWeights(betas=0.0, beta_iterations=0, anatomy_within=0))
-    d = _angles_deg(poses, same_beta.poses)
     assert np.median(d) < 0.1 and np.percentile(d, 99) < 5.0
     np.testing.assert_allclose(np.concatenate([b.trans for b in blocks]), whole.trans, atol=0.005)
