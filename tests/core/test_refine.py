@@ -152,9 +152,10 @@ def test_a_plate_swapped_with_its_mirror_is_down_weighted_and_reported(body):
     arm = [j for j in chain if j != J["left_wrist"]]
     assert _angles(out, clean)[:, arm].max() < 2.0
     # The wrist stays nearer its prior than the clean fit, which turns it to the truth (the
-    # forearm plate, partly skinned to the wrist, still moves it: 0.55 of the clean turn here).
+    # forearm plate, partly skinned to the wrist, and the anatomical prior still move it: 0.65 of
+    # the clean turn here, 0.52 with anatomy=0).
     wrist = J["left_wrist"]
-    assert _angles(out, start)[:, wrist].mean() < 0.6 * _angles(clean, start)[:, wrist].mean()
+    assert _angles(out, start)[:, wrist].mean() < 0.75 * _angles(clean, start)[:, wrist].mean()
 
 
 def test_a_shared_linearisation_fits_as_well_as_the_per_frame_one(body):
