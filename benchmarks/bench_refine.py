@@ -104,6 +104,7 @@ def main(argv=None):
     ap.add_argument("--share", type=int, nargs="+", default=[share_frames(FPS)],
                     help="frames per shared linearisation to compare (1 = every frame its own; "
                          "default: the product's, 1/15 s)")
+    ap.add_argument("--repeats", type=int, default=3, help="speed: the best of this many runs")
     ap.add_argument("--skip-accuracy", action="store_true")
     args = ap.parse_args(argv)
     body, layout = load_body("open"), preset("rbm-all")
@@ -117,10 +118,11 @@ def main(argv=None):
     print(f"{'step':32s} {'s':>8s} {'frames/s':>10s}")
     for it in args.iterations:
         for share in args.share:
-            sec = best_time(lambda: refine(net, tracks, body, layout, iterations=it, share=share), 1)
+            sec = best_time(lambda: refine(net, tracks, body, layout, iterations=it, share=share),
+                            args.repeats)
             print(f"{_label(it, share):32s} {sec:8.2f} {frames / sec:10.0f}")
-    sec_net = best_time(lambda: solver.solve(tracks, threads=1, refine=False), 1)
-    sec_all = best_time(lambda: solver.solve(tracks, threads=1, body=body), 1)
+    sec_net = best_time(lambda: solver.solve(tracks, threads=1, refine=False), args.repeats)
+    sec_all = best_time(lambda: solver.solve(tracks, threads=1, body=body), args.repeats)
     print(f"{'solve, network only':32s} {sec_net:8.2f} {frames / sec_net:10.0f}")
     print(f"{'solve, network + refine (default)':32s} {sec_all:8.2f} {frames / sec_all:10.0f}")
     if args.skip_accuracy:

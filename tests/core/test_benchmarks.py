@@ -13,7 +13,7 @@ CASES = {
     "bench_solver": (bench_solver, ["--minutes", "0.04", "--repeats", "1"]),
     "bench_cli": (bench_cli, ["--minutes", "0.01", "--no-refine"]),
     "bench_site_map": (bench_site_map, ["--minutes", "0.05"]),
-    "bench_refine": (bench_refine, ["--seconds", "2", "--iterations", "1", "--skip-accuracy"]),
+    "bench_refine": (bench_refine, ["--seconds", "2", "--iterations", "1", "--repeats", "1", "--skip-accuracy"]),
     "site_map_solve_check": (site_map_solve_check, ["--seeds"]),
     "bench_retarget": (bench_retarget, ["--frames", "60", "--repeats", "1"]),
     "bench_stream": (bench_stream, ["--minutes", "0.02", "--no-refine"]),
