@@ -30,7 +30,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .body import JOINT_NAMES, NUM_JOINTS
+from .body import JOINT_NAMES
 from .errors import RbmInputError
 from .pose_prior import HINGES as _HINGES
 from .pose_prior import add_prior_terms
