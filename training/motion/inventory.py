@@ -30,7 +30,8 @@ from . import find_motion_files, load_motion, performer_of, split_of
 from .files import plain_name
 from .skeletons import cmu_subject
 
-# Licence of each source group as recorded in the data folder's SOURCES.md; every group here is
+# Licence of each source group as the motion folder's provenance notes record it (docs/motion_corpus.md
+# lists them with the sources they come from); every group here is
 # free to train on (CMU: "free for all uses"; HDM05: CC BY-SA 3.0, attribution; ACCAD: CC BY 3.0,
 # attribution, stated on the ACCAD page per secondary sources). A group missing from this table
 # is dropped ("licence not recorded") until someone checks its terms and adds it.
