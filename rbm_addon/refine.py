@@ -428,7 +428,15 @@ def plate_residuals(state, obs_rot, obs_pos):
     return r_pos, r_rot
 
 
-def _sigmas(w, fps, layout):
+def _plate_weights(r_pos, r_rot, valid, sig, scale, loss):
+    """Robust weight [T,N] of each plate and frame from its residuals (σ-normalised 6-vector norm);
+    0 where the plate is not seen."""
+    norm = np.sqrt(np.sum((r_pos / sig["pos"][:, None]) ** 2, -1)
+                   + np.sum((r_rot / sig["rot"][:, None]) ** 2, -1))
+    return _robust(norm, scale, loss) * valid
+
+
+def _sigmas(w, layout):
     """σ of every term in SI units; ``pos`` / ``rot`` [N]: each plate's, in ``layout`` order."""
     per_plate = [w.plate_sigma.get(site.segment, (w.position_mm, w.rotation_deg)) for site in layout.sites]
     return dict(pos=np.array([mm for mm, _ in per_plate]) / 1000.0,
@@ -529,9 +537,7 @@ def _plate_terms(problem, H, g, state, jac, obs, valid, sig, scale, loss):
     """Σ over fitted plates of w·AᵀA and −w·Aᵀr (IRLS), in place; returns the weights [T,N],
     the weighted Jacobian rows [T,6U,n] and residuals [T,6U] of the U fitted plates."""
     r_pos, r_rot = plate_residuals(state, *obs)
-    norm = np.sqrt(np.sum((r_pos / sig["pos"][:, None]) ** 2, -1)
-                   + np.sum((r_rot / sig["rot"][:, None]) ** 2, -1))
-    weight = _robust(norm, scale, loss) * valid
+    weight = _plate_weights(r_pos, r_rot, valid, sig, scale, loss)
     t = weight.shape[0]
     rows = np.zeros((t, 6 * len(problem.used), problem.num_unknowns))
     res = np.empty((t, 6 * len(problem.used)))
@@ -570,9 +576,7 @@ def _pose_step(problem, state, shaped, rest, obs, valid, pose, net_quat, pinned,
     is the exact step."""
     m, n, used = len(pose), problem.num_unknowns, problem.used
     r_pos, r_rot = plate_residuals(state, *obs)
-    norm = np.sqrt(np.sum((r_pos / sig["pos"][:, None]) ** 2, -1)
-                   + np.sum((r_rot / sig["rot"][:, None]) ** 2, -1))
-    weight = _robust(norm, scale, loss) * valid                                 # [m,N]
+    weight = _plate_weights(r_pos, r_rot, valid, sig, scale, loss)              # [m,N]
     anchors, span, slot = _spans_of(valid, share)
     w_span = np.add.reduceat(weight, anchors, axis=0) / np.bincount(span)[:, None]
     jac = problem.jacobians({k: v[anchors] for k, v in state.items()}, shaped, rest)
@@ -730,7 +734,7 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
         free[frames - after:] = False
     used = [i for i in range(len(layout)) if valid[free, i].any()]
     problem = PlateProblem(body, layout, binding, used=used)
-    sig = _sigmas(w, motion.fps, layout)
+    sig = _sigmas(w, layout)
     active = problem.active
     segments = {JOINT_NAMES.index(layout.sites[i].segment) for i in used}
     pinned = np.array([j in segments for j in active])
@@ -791,8 +795,7 @@ def _report(problem, betas, pose, trans, obs, valid, sig, w):
         v = valid[s:e]
         mm[s:e] = np.where(v, 1000.0 * dist, np.nan)
         deg[s:e] = np.where(v, np.degrees(ang), np.nan)
-        norm = np.sqrt((dist / sig["pos"]) ** 2 + (ang / sig["rot"]) ** 2)
-        weight[s:e] = _robust(norm, w.loss_scale, w.loss) * v
+        weight[s:e] = _plate_weights(r_pos, r_rot, v, sig, w.loss_scale, w.loss)
     warnings = []
     for i, name in enumerate(layout.names):
         v = valid[:, i]
