@@ -1,4 +1,5 @@
-"""Cache of motion mapped onto SMPL (``to_smpl``) as AMASS-style npz, keyed by source path + mtime + code version."""
+"""Cache of motion mapped onto SMPL (``to_smpl``) as AMASS-style npz, keyed by source path + mtime +
+code version (the mapping's version and a digest of the converting modules)."""
 from __future__ import annotations
 
 import hashlib
@@ -12,7 +13,24 @@ from rbm_addon.tracks import SmplMotion
 from .files import plain_name
 
 # Bump when readers or to_smpl change what a source converts to.
-CODE_VERSION = "motion-4"  # 4: torso, collars, thighs, upper arms aligned by the joints defined alike
+MAPPING_VERSION = "motion-4"  # 4: torso, collars, thighs, upper arms aligned by the joints defined alike
+# The modules that decide what a source converts to; any edit to them gives new cache keys, so a
+# change nobody remembered to version can never be read back from a stale cache.
+CONVERTING_MODULES = ("__init__.py", "amass.py", "asf_amc.py", "bvh.py", "files.py", "skeletons.py",
+                      "source.py", "to_smpl.py")
+
+
+def _code_version() -> str:
+    """``MAPPING_VERSION`` + a digest of the converting modules' source text."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    digest = hashlib.sha1()
+    for name in CONVERTING_MODULES:
+        with open(os.path.join(here, name), "rb") as f:
+            digest.update(f.read())
+    return f"{MAPPING_VERSION}-{digest.hexdigest()[:12]}"
+
+
+CODE_VERSION = _code_version()
 # ``RBM_MOTION_CACHE`` puts the cache elsewhere (e.g. a worktree's own folder while the shared one
 # must keep what others evaluate against).
 DEFAULT_CACHE_DIR = os.environ.get("RBM_MOTION_CACHE") or os.path.join(os.path.dirname(
