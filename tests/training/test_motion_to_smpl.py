@@ -8,7 +8,7 @@ import pytest
 from rbm_addon.body import JOINT_NAMES, load_body
 from rbm_addon.rotations import axis_angle_to_matrix, axis_angle_to_quat, geodesic_angle
 from training.motion import load_motion, read_source
-from training.motion.cache import cache_path
+from training.motion.cache import CONVERTING_MODULES, cache_path, code_version
 from training.motion.to_smpl import TARGET_FPS, mapped_source_joints, smpl_joints, to_smpl
 
 # Bones whose both ends the skeletons define alike: they follow the source's directions exactly.
@@ -98,6 +98,18 @@ def test_cache_round_trip_and_key(shared_data, body, tmp_path):
     np.testing.assert_allclose(again.trans, first.trans, atol=1e-12)
     os.utime(path, ns=(0, 10**9))
     assert cache_path(path, cache) != stored
+
+
+def test_cache_version_follows_the_converting_code(tmp_path):
+    # An edit to to_smpl (or any converting module) nobody versioned must still give new keys.
+    here = os.path.dirname(os.path.abspath(cache_path.__code__.co_filename))
+    for name in CONVERTING_MODULES:
+        shutil.copy(os.path.join(here, name), tmp_path / name)
+    same = code_version(tmp_path)
+    assert same == code_version(here) and same.startswith("motion-")
+    with open(tmp_path / "to_smpl.py", "a") as f:
+        f.write("\nAIM_ONCE = True\n")
+    assert code_version(tmp_path) != same
 
 
 @pytest.mark.parametrize("rel", ["motion/hdm05_amc/bd/HDM_bd_jogLeftCircle4StepsRstart_001_120.amc.gz",

@@ -20,17 +20,16 @@ CONVERTING_MODULES = ("__init__.py", "amass.py", "asf_amc.py", "bvh.py", "files.
                       "source.py", "to_smpl.py")
 
 
-def _code_version() -> str:
-    """``MAPPING_VERSION`` + a digest of the converting modules' source text."""
-    here = os.path.dirname(os.path.abspath(__file__))
+def code_version(folder=os.path.dirname(os.path.abspath(__file__))) -> str:
+    """``MAPPING_VERSION`` + a digest of the converting modules' source text (in ``folder``)."""
     digest = hashlib.sha1()
     for name in CONVERTING_MODULES:
-        with open(os.path.join(here, name), "rb") as f:
+        with open(os.path.join(folder, name), "rb") as f:
             digest.update(f.read())
     return f"{MAPPING_VERSION}-{digest.hexdigest()[:12]}"
 
 
-CODE_VERSION = _code_version()
+CODE_VERSION = code_version()
 # ``RBM_MOTION_CACHE`` puts the cache elsewhere (e.g. a worktree's own folder while the shared one
 # must keep what others evaluate against).
 DEFAULT_CACHE_DIR = os.environ.get("RBM_MOTION_CACHE") or os.path.join(os.path.dirname(
