@@ -197,27 +197,33 @@ def skin(vertices, weights, rot, pos, rest_joints):
     ``vertices`` [T or 1,V,3] rest-pose (shaped) points, ``weights`` [V,J], ``rot`` [T,J,3,3]
     and ``pos`` [T,J,3] from :func:`rigid_transforms`, ``rest_joints`` [T or 1,J,3] -> [T,V,3].
     """
-    t, n = rot.shape[:2]
+    t = rot.shape[0]
     n_v = weights.shape[0]
-    rest = np.broadcast_to(rest_joints, (t, n, 3))
+    used = np.nonzero(weights.any(axis=0))[0]           # the joints that skin these vertices
+    k = len(used)
+    rest = np.broadcast_to(rest_joints, (t,) + rest_joints.shape[1:])[:, used].transpose(1, 0, 2)
     out = np.empty((t, n_v, 3), dtype=np.result_type(vertices, rot))
     if vertices.shape[0] == 1:
-        homogeneous = np.concatenate([vertices[0], np.ones((n_v, 1), vertices.dtype)], axis=1)
+        # The homogeneous rest point goes into the weights: v'_c = Σ_(j,d) (w_j x_d) A_j[c, d].
+        x = np.concatenate([vertices[0], np.ones((n_v, 1), vertices.dtype)], axis=1)
+        wx = (weights[:, used, None] * x[:, None, :]).reshape(n_v, 4 * k)
     step = max(1, _SKIN_CHUNK // max(n_v, 1))
     for s in range(0, t, step):
         e = min(t, s + step)
-        # Per-joint 3x4 transforms A_j = [G_j | p_j - G_j J_j^rest], joint-major, so that one
-        # matrix product blends them for every vertex and frame.
-        a = np.empty((n, e - s, 3, 4), dtype=rot.dtype)
-        a[..., :3] = rot[s:e].transpose(1, 0, 2, 3)
-        a[..., 3] = (pos[s:e] - np.einsum("tjab,tjb->tja", rot[s:e], rest[s:e])).transpose(1, 0, 2)
-        m = (weights @ a.reshape(n, -1)).reshape(n_v, e - s, 3, 4)
+        # Per-joint 3x4 transforms A_j = [G_j | p_j - G_j J_j^rest], joint-major and column by
+        # column ([J, d, T, c]), so that one matrix product blends them for every vertex and frame.
+        a = np.empty((k, 4, e - s, 3), dtype=rot.dtype)
+        g = rot[s:e].transpose(1, 3, 0, 2)[used]
+        a[:, :3] = g
+        j = rest[:, s:e, None, :]
+        a[:, 3] = pos[s:e].transpose(1, 0, 2)[used] - (g[:, 0] * j[..., 0] + g[:, 1] * j[..., 1]
+                                                       + g[:, 2] * j[..., 2])
         if vertices.shape[0] == 1:
-            out[s:e] = (m.reshape(n_v, (e - s) * 3, 4) @ homogeneous[:, :, None]).reshape(
-                n_v, e - s, 3).transpose(1, 0, 2)
+            out[s:e] = (wx @ a.reshape(4 * k, 3 * (e - s))).reshape(n_v, e - s, 3).transpose(1, 0, 2)
         else:
-            out[s:e] = (np.einsum("vtcd,tvd->tvc", m[..., :3], vertices[s:e])
-                        + m[..., 3].transpose(1, 0, 2))
+            m = weights[:, used] @ a.reshape(k, 12 * (e - s))
+            m = m.reshape(n_v, 4, e - s, 3)
+            out[s:e] = (np.einsum("vdtc,tvd->tvc", m[:, :3], vertices[s:e]) + m[:, 3].transpose(1, 0, 2))
     return out
 
 
