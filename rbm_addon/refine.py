@@ -173,14 +173,6 @@ def _depth_first(parents):
     return order
 
 
-def _runs(columns):
-    """(start in ``columns``, start column, length) of each run of consecutive column numbers."""
-    breaks = np.nonzero(np.diff(columns) != 1)[0] + 1
-    starts = np.concatenate([[0], breaks])
-    ends = np.concatenate([breaks, [len(columns)]])
-    return [(int(a), int(columns[a]), int(b - a)) for a, b in zip(starts, ends)]
-
-
 class PlateProblem:
     """The layout's plates on one body: each site's vertex ring, the joints that move it, the
     unknown columns, and the tangent groups for the joints that deform its ring."""
@@ -209,35 +201,33 @@ class PlateProblem:
         for i in set(range(len(layout))) - set(self.used):   # plates never seen: no unknowns
             chains[i], rigid[i], general[i] = [], [], []
         self.chains, self.rigid, self.general = chains, rigid, general
-        # Unknowns in depth-first order of the tree, so that every chain is a few runs of
-        # consecutive columns (its normal equations are added with slices, not gathers).
+        # Unknowns in depth-first order of the tree (a joint group of the prior is a run of columns).
         fitted = set().union(*map(set, chains))
         self.active = [j for j in _depth_first(body.parents) if j in fitted]
-        self.num_unknowns = 3 + 3 * len(self.active)
+        n = self.num_unknowns = 3 + 3 * len(self.active)
         col = {j: 3 + 3 * k for k, j in enumerate(self.active)}
         self.columns = [np.concatenate([np.arange(3)] + [col[j] + np.arange(3) for j in c])
                         for c in chains]
-        self.runs = [_runs(c) for c in self.columns]
-        # Where each site's rigid and ring-deforming chain joints go among its columns.
-        pairs, self.rigid_slots, self.general_slots = [], [], []
-        for i, chain in enumerate(chains):
-            slot = {j: 3 + 3 * c + np.arange(3) for c, j in enumerate(chain)}
-            q0 = 3 * len(pairs)
-            pairs += [(i, j) for j in rigid[i]]
-            self.rigid_slots.append((np.arange(q0, 3 * len(pairs)),
-                                     np.concatenate([slot[j] for j in rigid[i]] or [np.zeros(0, int)])))
-            self.general_slots.append(np.concatenate([slot[j] for j in general[i]]
-                                                     or [np.zeros(0, int)]))
+        # Where the Jacobian's entries go in the flat dense [U,6,n] block of one frame (U = the
+        # used plates; rows: position, then rotation): translation ones, then the rigid pairs'
+        # dφ = G_j (component c, column d) and dp = (G_j e_d) × lever (column d, component c).
+        row = {i: 6 * u for u, i in enumerate(self.used)}
+        three = np.arange(3)
+        self.put_trans = np.array([(row[i] + c) * n + c for i in self.used for c in three], dtype=np.int64)
+        pairs = [(i, j) for i in range(len(layout)) for j in rigid[i]]
         self.rigid_pairs = tuple(np.array(c, dtype=np.int64).reshape(-1) for c in zip(*pairs)) \
             if pairs else (np.zeros(0, np.int64), np.zeros(0, np.int64))
+        base = np.array([row[i] * n + col[j] for i, j in pairs], dtype=np.int64).reshape(-1, 1, 1)
+        self.put_rigid_rot = (base + (3 + three[:, None]) * n + three[None, :]).ravel()
+        self.put_rigid_pos = (base + three[:, None] + three[None, :] * n).ravel()
         # Skinning pairs (ring vertex k, joint m, weight w) for the deforming joints' tangents.
         pk, pm = np.nonzero(weights > 0)
         self.pairs = (pk, pm, weights[pk, pm])
-        self.groups = self._tangent_groups(site_ring, general, anc)
+        self.groups = self._tangent_groups(site_ring, general, anc, col)
 
-    def _tangent_groups(self, site_ring, general, anc):
+    def _tangent_groups(self, site_ring, general, anc, col):
         """Sites grouped by how many ring-deforming joints they have (none: no group)."""
-        b = self.binding
+        b, n_unk = self.binding, self.num_unknowns
         pk, pm, pw = self.pairs
         groups = []
         for count in sorted({len(g) for g in general} - {0}):
@@ -266,7 +256,13 @@ class PlateProblem:
                                 te.append(e), ts.append(s), tp.append(p), tg.append(g)
             key = np.array(te) * count + np.array(ts)            # sorted: built in (e, s) order
             starts = np.concatenate([[0], np.nonzero(np.diff(key))[0] + 1])
+            # dφ, dp [n,3,D] of the group's plates go to rows (rotation, position) × joint columns.
+            base = np.array([[6 * self.used.index(i) * n_unk + col[g] + d for g in general[i] for d in range(3)]
+                             for i in sites], dtype=np.int64)[:, None, :]
+            put_rot = (base + (3 + np.arange(3))[None, :, None] * n_unk).ravel()
+            put_pos = (base + np.arange(3)[None, :, None] * n_unk).ravel()
             groups.append(dict(slot_keys=key[starts], slot_starts=starts, sites=sites, ext=ext, corners=np.concatenate(corners),
+                               put_rot=put_rot, put_pos=put_pos,
                                owner=np.concatenate(owner), vid=vid, facet=facet,
                                joints=np.array([general[i] for i in sites]), count=count,
                                ext_site=np.repeat(np.arange(len(sites)), np.diff(start)),
@@ -283,41 +279,24 @@ class PlateProblem:
                     plate_rot=rot, plate_pos=pos, frame=frame)
 
     def jacobians(self, state, shaped, rest):
-        """Per fitted site: (dφ [T,3,n_s], dp [T,3,n_s]) of the plate's world rotation (a left
-        increment exp(φ)R) and position w.r.t. [translation, δ of each chain joint]; None for
-        a site that is not fitted."""
+        """Dense Jacobian [T,U,6,n] of the U used plates (rows: position, then the world
+        rotation as a left increment exp(φ)R) w.r.t. all unknowns (translation, δ of each fitted
+        joint); zero outside each plate's chain."""
         g_rot, joints, pos = state["rotations"], state["joints"], state["plate_pos"]
         t = pos.shape[0]
-        tangent = {}
-        for grp in self.groups:
-            dphi, dpos = self._group_tangents(grp, state, shaped, rest)
-            for n, i in enumerate(grp["sites"]):
-                tangent[i] = (dphi[:, n], dpos[:, n])
+        out = np.zeros((t, len(self.used) * 6 * self.num_unknowns))
+        out[:, self.put_trans] = 1.0
         # Rigid chain joints of every site at once: dφ = G_j, dp = (G_j e_c) × (p − J_j).
         site, joint = self.rigid_pairs
         g = g_rot[:, joint]                                                 # [T,Q,3,3]
         lever = pos[:, site] - joints[:, joint]                             # [T,Q,3]
-        dp = cross(np.swapaxes(g, -1, -2), lever[:, :, None, :])         # [T,Q,c,3]
-        g = np.swapaxes(g, 1, 2).reshape(t, 3, -1)                          # [T,3,3Q]
-        dp = np.moveaxis(dp, 3, 1).reshape(t, 3, -1)
-        out = []
-        for i in range(len(self.chains)):
-            if i not in self.used:
-                out.append(None)
-                continue
-            n_s = len(self.columns[i])
-            jrot = np.zeros((t, 3, n_s))
-            jpos = np.zeros((t, 3, n_s))
-            jpos[:, 0, 0] = jpos[:, 1, 1] = jpos[:, 2, 2] = 1.0
-            q, cols = self.rigid_slots[i]
-            jrot[:, :, cols] = g[:, :, q]
-            jpos[:, :, cols] = dp[:, :, q]
-            if i in tangent:
-                cols = self.general_slots[i]
-                jrot[:, :, cols] = tangent[i][0]
-                jpos[:, :, cols] = tangent[i][1]
-            out.append((jrot, jpos))
-        return out
+        out[:, self.put_rigid_rot] = g.reshape(t, -1)
+        out[:, self.put_rigid_pos] = cross(np.swapaxes(g, -1, -2), lever[:, :, None, :]).reshape(t, -1)
+        for grp in self.groups:
+            dphi, dpos = self._group_tangents(grp, state, shaped, rest)
+            out[:, grp["put_rot"]] = dphi.reshape(t, -1)
+            out[:, grp["put_pos"]] = dpos.reshape(t, -1)
+        return out.reshape(t, len(self.used), 6, self.num_unknowns)
 
     def _group_tangents(self, grp, state, shaped, rest):
         """dφ, dp [T,n,3,3·count] of a group's plates w.r.t. its ring-deforming joints, by
@@ -533,25 +512,33 @@ def _joint_terms(H, g, pose, net_quat, active, pinned, sig, limit_on=None, take_
             g[where, sl] -= row * (np.maximum(excess[where, h], 0) / sig["limit"])[:, None]
 
 
+def _plate_rows(jac, dlog, sig_pos, sig_rot, root_weight, dtype=np.float64):
+    """Weighted rows [T,6U,n] of the plates' Jacobian ``jac`` [T,U,6,n]: position rows / σ, rotation
+    rows through the rotation-residual map ``dlog`` = J_r⁻¹Rᵀ [T,U,3,3] / σ, times √weight [T,U]."""
+    t, u, _, n = jac.shape
+    rows = np.empty((t, u, 6, n), dtype=dtype)
+    np.multiply(jac[:, :, :3], (root_weight / sig_pos)[:, :, None, None], out=rows[:, :, :3])
+    np.matmul(dlog * (root_weight / sig_rot)[:, :, None, None], jac[:, :, 3:], out=rows[:, :, 3:])
+    return rows.reshape(t, 6 * u, n)
+
+
+def _rotation_maps(r_rot, plate_rot):
+    """J_r⁻¹(r) Rᵀ [...,3,3]: d r / dφ of the rotation residual r = log(R_obsᵀ R) for a left
+    increment exp(φ)R."""
+    return right_jacobian_inverse(r_rot) @ np.swapaxes(plate_rot, -1, -2)
+
+
 def _plate_terms(problem, H, g, state, jac, obs, valid, sig, scale, loss):
     """Σ over fitted plates of w·AᵀA and −w·Aᵀr (IRLS), in place; returns the weights [T,N],
     the weighted Jacobian rows [T,6U,n] and residuals [T,6U] of the U fitted plates."""
+    used = problem.used
     r_pos, r_rot = plate_residuals(state, *obs)
     weight = _plate_weights(r_pos, r_rot, valid, sig, scale, loss)
-    t = weight.shape[0]
-    rows = np.zeros((t, 6 * len(problem.used), problem.num_unknowns))
-    res = np.empty((t, 6 * len(problem.used)))
-    used = problem.used
-    dlogs = right_jacobian_inverse(r_rot[:, used]) @ np.swapaxes(state["plate_rot"][:, used], -1, -2)
-    for k, i in enumerate(used):
-        jrot, jpos = jac[i]
-        dlog = dlogs[:, k]
-        sw = np.sqrt(weight[:, i])[:, None, None]
-        a = np.concatenate([jpos / sig["pos"][i], (dlog @ jrot) / sig["rot"][i]], axis=1) * sw
-        res[:, 6 * k:6 * k + 6] = np.concatenate([r_pos[:, i] / sig["pos"][i],
-                                                  r_rot[:, i] / sig["rot"][i]], axis=1) * sw[..., 0]
-        for ia, ca, na in problem.runs[i]:
-            rows[:, 6 * k:6 * k + 6, ca:ca + na] = a[:, :, ia:ia + na]
+    sw = np.sqrt(weight[:, used])
+    rows = _plate_rows(jac, _rotation_maps(r_rot[:, used], state["plate_rot"][:, used]),
+                       sig["pos"][used], sig["rot"][used], sw)
+    res = (np.concatenate([r_pos[:, used] / sig["pos"][used, None], r_rot[:, used] / sig["rot"][used, None]],
+                          axis=-1) * sw[..., None]).reshape(len(weight), -1)
     # AᵀA in single precision (half the time of the biggest product; a Gauss-Newton step does not
     # need more: the gradient, the priors and the solve stay double).
     rows32 = rows.astype(np.float32)
@@ -579,25 +566,19 @@ def _pose_step(problem, state, shaped, rest, obs, valid, pose, net_quat, pinned,
     weight = _plate_weights(r_pos, r_rot, valid, sig, scale, loss)              # [m,N]
     anchors, span, slot = _spans_of(valid, share)
     w_span = np.add.reduceat(weight, anchors, axis=0) / np.bincount(span)[:, None]
-    jac = problem.jacobians({k: v[anchors] for k, v in state.items()}, shaped, rest)
-    dlog = right_jacobian_inverse(r_rot[:, used]) @ np.swapaxes(state["plate_rot"][:, used], -1, -2)
-    # g_t = −J_anchorᵀ W_t r_t, laid out [span, unknown, place in span] (the solve's right-hand
-    # sides): the position rows as they are, the rotation rows through this frame's J_r⁻¹Rᵀ.
+    jac = problem.jacobians({k: v[anchors] for k, v in state.items()}, shaped, rest)    # [span,U,6,n]
+    # g_t = −J_anchorᵀ W_t r_t, laid out [span, place in span, row] (the solve's right-hand sides):
+    # the position rows as they are, the rotation rows through this frame's J_r⁻¹Rᵀ, whose
+    # transpose takes r to R r (J_r⁻¹(r)ᵀ r = r).
+    rot = state["plate_rot"][:, used]
     scaled = np.zeros((len(anchors), share, len(used), 6))
     scaled[span, slot, :, :3] = r_pos[:, used] * (weight[:, used, None] / sig["pos"][used, None] ** 2)
-    scaled[span, slot, :, 3:] = (np.swapaxes(dlog, -1, -2) @ r_rot[:, used, :, None])[..., 0] \
+    scaled[span, slot, :, 3:] = (rot @ r_rot[:, used, :, None])[..., 0] \
         * (weight[:, used, None] / sig["rot"][used, None] ** 2)
-    rows = np.zeros((len(anchors), 6 * len(used), n), dtype=np.float32)
-    rhs = np.zeros((len(anchors), n, share))
-    for k, i in enumerate(used):
-        jrot, jpos = jac[i]
-        sw = np.sqrt(w_span[:, i])[:, None, None]
-        a = np.concatenate([jpos / sig["pos"][i], (dlog[anchors, k] @ jrot) / sig["rot"][i]], axis=1) * sw
-        grad = np.swapaxes(np.concatenate([jpos, jrot], axis=1), 1, 2) \
-            @ np.swapaxes(scaled[:, :, k], 1, 2)                              # [span,n_s,share]
-        for ia, ca, na in problem.runs[i]:          # the chain's runs of consecutive columns
-            rows[:, 6 * k:6 * k + 6, ca:ca + na] = a[:, :, ia:ia + na]
-            rhs[:, ca:ca + na] -= grad[:, ia:ia + na]
+    rhs = -(np.swapaxes(jac.reshape(len(anchors), -1, n), 1, 2)
+            @ np.swapaxes(scaled.reshape(len(anchors), share, -1), 1, 2))           # [span,n,share]
+    rows = _plate_rows(jac, _rotation_maps(r_rot[anchors][:, used], rot[anchors]), sig["pos"][used],
+                       sig["rot"][used], np.sqrt(w_span[:, used]), np.float32)
     # AᵀA in single precision (a Gauss-Newton step needs no more; the gradient and solve are double)
     H = (np.swapaxes(rows, 1, 2) @ rows).astype(np.float64)
     limit_on = np.maximum.reduceat(_hinge_excess(pose, problem.active, sig) > 0, anchors, axis=0)

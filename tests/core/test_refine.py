@@ -81,9 +81,11 @@ def test_analytic_jacobian_matches_finite_differences(body, scale):
                             body.rest_joints(betas)[0])
     h, worst = 1e-6, 0.0
     for i, chain in enumerate(problem.chains):
-        jrot, jpos = jac[i]
-        for col in range(jrot.shape[-1]):
-            joint, axis = (None, col) if col < 3 else (chain[(col - 3) // 3], (col - 3) % 3)
+        jpos, jrot = jac[:, i, :3], jac[:, i, 3:]
+        outside = np.setdiff1d(np.arange(problem.num_unknowns), problem.columns[i])
+        assert not np.any(jac[:, i][..., outside])                     # only the chain moves it
+        for k, col in enumerate(problem.columns[i]):
+            joint, axis = (None, k) if k < 3 else (chain[(k - 3) // 3], (k - 3) % 3)
             ends = []
             for sign in (1.0, -1.0):
                 if joint is None:
