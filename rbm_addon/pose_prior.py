@@ -43,28 +43,26 @@ def load_prior(path=PRIOR_PATH) -> dict:
                             "python -m training.pose_prior") from exc
 
 
-def add_prior_terms(H, g, pose, active, jr_inv, take_mean=None, *, hinge=1.0, groups=1.0,
+def add_prior_terms(H, g, pose, active, jr, take_mean=None, *, at=None, hinge=1.0, groups=1.0,
                     within=1.0, prior=None):
-    """The prior's energy added to the per-frame normal equations ``H`` [T,n,n], ``g`` [T,n]
-    (unknowns: translation, then 3 per ``active`` joint), in place; each term with its learned
+    """The prior's energy added to the per-frame normal equations ``H`` [len(at),n,n] (the frames
+    ``at`` of ``pose``, default all) and ``g`` [T,n] (unknowns: translation, then 3 per ``active``
+    joint), in place; each term with its learned
     σ times a factor (0: the term is off): ``hinge``, the off-axis components of each fitted
     knee and elbow; ``groups``, the Gaussian of each group whose joints are all fitted (over all
     training frames); ``within``, the Gaussian of a frame's deviation from ``take_mean`` [24,3]
     (the take's current mean), with the covariance of the training frames' deviations from their
-    take's mean. ``pose`` [T,24,3] local rotation vectors; ``jr_inv(θ)``: d log(exp(θ) exp(δ)) / dδ.
-    H or g may be None (that part is not wanted)."""
+    take's mean. ``pose`` [T,24,3] local rotation vectors; ``jr`` [T,A,3,3]: J_r⁻¹(θ_j) =
+    d log(exp(θ_j) exp(δ)) / dδ of each active joint. H or g may be None (that part is not wanted)."""
     if not (hinge or groups or within):
         return
     prior = load_prior() if prior is None else prior
+    sel = slice(None) if at is None else at
     col = {j: 3 + 3 * a for a, j in enumerate(active)}
     fitted = [grp for grp in prior["groups"].values() if all(j in col for j in grp[0])
               and (groups or (within and take_mean is not None))]
     hinges = [(joint, axis, sigma) for (joint, axis, _), sigma in zip(HINGES, prior["hinge_sigma"])
               if joint in col and hinge]
-    needed = sorted({j for grp in fitted for j in grp[0]} | {j for j, _, _ in hinges})
-    if not needed:
-        return
-    jr = dict(zip(needed, np.moveaxis(jr_inv(pose[:, needed]), 1, 0)))          # J_r⁻¹(θ_j) [T,3,3]
     for joints, mean, precision, within_precision in fitted:
         joints = list(joints)
         cols = np.concatenate([np.arange(col[j], col[j] + 3) for j in joints])
@@ -85,16 +83,16 @@ def add_prior_terms(H, g, pose, active, jr_inv, take_mean=None, *, hinge=1.0, gr
             pr += (z - take_mean[joints].reshape(-1)) @ within_precision.T / within ** 2
         jac = np.zeros((len(pose), len(cols), len(cols)))
         for n, j in enumerate(joints):
-            jac[:, 3 * n:3 * n + 3, 3 * n:3 * n + 3] = jr[j]
+            jac[:, 3 * n:3 * n + 3, 3 * n:3 * n + 3] = jr[:, active.index(j)]
         if g is not None:
             g[:, flat] -= np.einsum("tji,tj->ti", jac, pr)
         if H is not None:
-            H[:, square, flat] += np.swapaxes(jac, 1, 2) @ (p @ jac)
+            H[:, square, flat] += np.swapaxes(jac[sel], 1, 2) @ (p @ jac[sel])
     for joint, axis, sigma in hinges:
         off = [k for k in range(3) if k != axis]
         sl = slice(col[joint], col[joint] + 3)
-        rows = jr[joint][:, off, :] / (hinge * sigma)[None, :, None]             # [T,2,3]
+        rows = jr[:, active.index(joint), off, :] / (hinge * sigma)[None, :, None]    # [T,2,3]
         if H is not None:
-            H[:, sl, sl] += np.swapaxes(rows, 1, 2) @ rows
+            H[:, sl, sl] += np.swapaxes(rows[sel], 1, 2) @ rows[sel]
         if g is not None:
             g[:, sl] -= np.einsum("tki,tk->ti", rows, pose[:, joint, off] / (hinge * sigma))

@@ -466,18 +466,6 @@ def _diagonal_blocks(H):
                                            strides=(st[0], 3 * (st[1] + st[2]), st[1], st[2]))
 
 
-def _rotation_pull(H, g, quat, target, active, sigma):
-    """(log(targetᵀ R) / σ)² on every fitted joint (σ [A] or scalar), in place; H or g may be
-    None (that part is not wanted)."""
-    r = quat_to_axis_angle(quat_multiply(quat_conjugate(target[:, active]), quat[:, active]))
-    sigma = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (len(active),))[None, :, None]
-    if H is not None:
-        jr = right_jacobian_inverse(r) / sigma[..., None]
-        _diagonal_blocks(H)[...] += np.swapaxes(jr, -1, -2) @ jr
-    if g is not None:          # J_r⁻¹(r)ᵀ r = r: the gradient needs no Jacobian
-        g[:, 3:] -= (r / sigma ** 2).reshape(len(g), -1)
-
-
 def _hinge_excess(pose, active, sig):
     """Hyperextension beyond the margin (rad, > 0 when the limit acts) [T,len(_HINGES)]; −inf
     for a hinge joint that is not fitted."""
@@ -488,28 +476,39 @@ def _hinge_excess(pose, active, sig):
     return out
 
 
-def _joint_terms(H, g, pose, net_quat, active, pinned, sig, limit_on=None, take_mean=None):
+def _joint_terms(H, g, pose, net_quat, active, pinned, sig, at=None, take_mean=None):
     """Prior (closeness to the network; ``pinned`` [A]: the joint carries a plate's segment),
     the anatomical prior (:func:`pose_prior.add_prior_terms`; ``take_mean`` [24,3] the take's
-    current mean pose) and hinge limits, on every fitted joint, in place. H or g may be None;
-    ``limit_on`` [T,len(_HINGES)] says where a limit's curvature enters H (default: where it acts)."""
-    _rotation_pull(H, g, axis_angle_to_quat(pose), net_quat, active,
-                   np.where(pinned, sig["prior"], sig["prior_free"]))
-    add_prior_terms(H, g, pose, active, right_jacobian_inverse, take_mean, **sig["prior_scales"])
+    current mean pose) and hinge limits, on every fitted joint, in place: ``g`` [T,n] at every
+    frame; ``H`` [len(at),n,n] at the frames ``at`` (default all), the first frames of spans
+    running to the next, a limit's curvature wherever its span is over the limit. H or g may be None."""
+    sel = slice(None) if at is None else at
+    # (log(R_netᵀ R_j) / σ)² on every fitted joint; J_r⁻¹(r)ᵀ r = r: the gradient needs no Jacobian.
+    r = quat_to_axis_angle(quat_multiply(quat_conjugate(net_quat[:, active]),
+                                         axis_angle_to_quat(pose[:, active])))
+    sigma = np.where(pinned, sig["prior"], sig["prior_free"])[None, :, None]
+    if H is not None:
+        jr = right_jacobian_inverse(r[sel]) / sigma[..., None]
+        _diagonal_blocks(H)[...] += np.swapaxes(jr, -1, -2) @ jr
+    if g is not None:
+        g[:, 3:] -= (r / sigma ** 2).reshape(len(g), -1)
+    jr = right_jacobian_inverse(pose[:, active])
+    add_prior_terms(H, g, pose, active, jr, take_mean, at=at, **sig["prior_scales"])
     excess = _hinge_excess(pose, active, sig)
-    limit_on = excess > 0 if limit_on is None else limit_on
+    limit_on = excess > 0 if at is None else np.maximum.reduceat(excess > 0, at, axis=0)
     for h, (joint, axis, sign) in enumerate(_HINGES):
-        where = np.nonzero((limit_on[:, h] if H is not None else False) | (excess[:, h] > 0))[0]
-        if joint not in active or len(where) == 0:
+        if joint not in active:
             continue
         a = active.index(joint)
-        row = sign * right_jacobian_inverse(pose[where, joint])[:, axis, :] / sig["limit"]
+        row = sign * jr[:, a, axis, :] / sig["limit"]                              # [T,3]
         sl = slice(3 + 3 * a, 6 + 3 * a)
         if H is not None:
-            r = row * limit_on[where, h, None]
+            where = np.nonzero(limit_on[:, h])[0]
+            r = row[sel][where]
             H[where, sl, sl] += r[:, :, None] * r[:, None, :]
         if g is not None:
-            g[where, sl] -= row * (np.maximum(excess[where, h], 0) / sig["limit"])[:, None]
+            where = np.nonzero(excess[:, h] > 0)[0]
+            g[where, sl] -= row[where] * (excess[where, h] / sig["limit"])[:, None]
 
 
 def _plate_rows(jac, dlog, sig_pos, sig_rot, root_weight, dtype=np.float64):
@@ -581,11 +580,8 @@ def _pose_step(problem, state, shaped, rest, obs, valid, pose, net_quat, pinned,
                        sig["rot"][used], np.sqrt(w_span[:, used]), np.float32)
     # AᵀA in single precision (a Gauss-Newton step needs no more; the gradient and solve are double)
     H = (np.swapaxes(rows, 1, 2) @ rows).astype(np.float64)
-    limit_on = np.maximum.reduceat(_hinge_excess(pose, problem.active, sig) > 0, anchors, axis=0)
-    _joint_terms(H, None, pose[anchors], net_quat[anchors], problem.active, pinned, sig, limit_on,
-                 take_mean)
     prior = np.zeros((m, n))
-    _joint_terms(None, prior, pose, net_quat, problem.active, pinned, sig, take_mean=take_mean)
+    _joint_terms(H, prior, pose, net_quat, problem.active, pinned, sig, anchors, take_mean)
     rhs[span, :, slot] += prior
     return np.linalg.solve(H, rhs)[span, :, slot]
 

@@ -50,7 +50,8 @@ def test_prior_gradient_matches_finite_differences_of_its_energy(scale):
     n = 3 + 3 * len(active)
     H, g = np.zeros((3, n, n)), np.zeros((3, n))
     weights = dict(hinge=1.5, groups=2.0, within=3.0)
-    add_prior_terms(H, g, pose, active, right_jacobian_inverse, take_mean, prior=prior, **weights)
+    add_prior_terms(H, g, pose, active, right_jacobian_inverse(pose[:, active]), take_mean, prior=prior,
+                    **weights)
     h, numeric = 1e-6, np.zeros((3, n))
     for a, joint in enumerate(active):
         for axis in range(3):
@@ -64,7 +65,7 @@ def test_prior_gradient_matches_finite_differences_of_its_energy(scale):
     idle = [3 + 3 * a + k for a, j in enumerate(active) if j not in covered for k in range(3)]
     assert idle and not np.any(g[:, idle]) and not np.any(H[:, idle])
     H0, g0 = np.zeros_like(H), np.zeros_like(g)
-    add_prior_terms(H0, g0, pose, active, right_jacobian_inverse, take_mean, prior=prior,
+    add_prior_terms(H0, g0, pose, active, right_jacobian_inverse(pose[:, active]), take_mean, prior=prior,
                     hinge=0, groups=0, within=0)
     assert not np.any(H0) and not np.any(g0)
 
