@@ -36,7 +36,7 @@ from .pose_prior import HINGES as _HINGES
 from .pose_prior import add_prior_terms
 from .rotations import (axis_angle_to_quat, quat_conjugate, quat_continuous, quat_multiply,
                         quat_normalize, quat_to_axis_angle, quat_to_matrix)
-from .synthesis import cross, plate_poses
+from .synthesis import cross, cross0, dot0, plate_poses
 from .tracks import SmplMotion
 
 CHUNK_FRAMES = 256
@@ -333,13 +333,13 @@ class PlateProblem:
         dvv, da, db = (dV[..., corners[:, k]] for k in range(3))        # [3,D,T,P]
         ea, eb = a - v, b - v
         dea, deb = da - dvv, db - dvv
-        normal = _cross0(ea, eb)
-        dnormal = _cross0(ea[:, None], deb) - _cross0(eb[:, None], dea)
-        sin = np.sqrt(_dot0(normal, normal))
+        normal = cross0(ea, eb)
+        dnormal = cross0(ea[:, None], deb) - cross0(eb[:, None], dea)
+        sin = np.sqrt(dot0(normal, normal))
         inv_sin = 1.0 / np.maximum(sin, 1e-30)
-        dsin = _dot0(normal[:, None], dnormal) * inv_sin
-        cos = _dot0(ea, eb)
-        dcos = _dot0(dea, eb[:, None]) + _dot0(ea[:, None], deb)
+        dsin = dot0(normal[:, None], dnormal) * inv_sin
+        cos = dot0(ea, eb)
+        dcos = dot0(dea, eb[:, None]) + dot0(ea[:, None], deb)
         ratio = np.arctan2(sin, cos) * inv_sin
         dangle = (cos * dsin - sin * dcos) / (sin ** 2 + cos ** 2)
         dratio = (dangle - ratio * dsin) * inv_sin
@@ -350,35 +350,21 @@ class PlateProblem:
         p, dp = V[..., vid], dV[..., vid]
         r = V[..., facet].mean(axis=-1) - p
         dr = dV[..., facet].mean(axis=-1) - dp
-        z, dz = _unit_tangent(_cross0(x, r), _cross0(x[:, None], dr) - _cross0(r[:, None], dx))
-        y = _cross0(z, x)
-        dy = _cross0(z[:, None], dx) - _cross0(x[:, None], dz)
+        z, dz = _unit_tangent(cross0(x, r), cross0(x[:, None], dr) - cross0(r[:, None], dx))
+        y = cross0(z, x)
+        dy = cross0(z[:, None], dx) - cross0(x[:, None], dz)
         # φ = ½ Σ_i f_i × df_i (a left increment of the frame); p_plate = p_v + F p_o.
-        dphi = 0.5 * (_cross0(x[:, None], dx) + _cross0(y[:, None], dy) + _cross0(z[:, None], dz))
+        dphi = 0.5 * (cross0(x[:, None], dx) + cross0(y[:, None], dy) + cross0(z[:, None], dz))
         po = self.offset_pos[grp["sites"]].T                              # [3,n]
         dpos = dp + dx * po[0] + dy * po[1] + dz * po[2]
         return np.moveaxis(dphi, (0, 1), (2, 3)), np.moveaxis(dpos, (0, 1), (2, 3))
 
 
-def _cross0(a, b):
-    """a × b over axis 0 (component-major arrays, broadcast over the rest)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))
-    np.subtract(a[1] * b[2], a[2] * b[1], out=out[0])
-    np.subtract(a[2] * b[0], a[0] * b[2], out=out[1])
-    np.subtract(a[0] * b[1], a[1] * b[0], out=out[2])
-    return out
-
-
-def _dot0(a, b):
-    """a · b over axis 0 (component-major arrays)."""
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
 def _unit_tangent(u, du):
     """u/|u| [3,...] and its derivative along du [3,D,...]."""
-    norm = np.sqrt(_dot0(u, u))
+    norm = np.sqrt(dot0(u, u))
     x = u / norm
-    return x, (du - x[:, None] * _dot0(x[:, None], du)) / norm
+    return x, (du - x[:, None] * dot0(x[:, None], du)) / norm
 
 
 # ---------------------------------------------------------------------------------------------

@@ -12,11 +12,6 @@ from .rotations import matrix_to_quat
 from .tracks import RigidBodyTracks
 
 
-def _unit(v):
-    n = np.sqrt(np.einsum("...c,...c->...", v, v))[..., None]
-    return v / np.maximum(n, 1e-12)
-
-
 def cross(a, b):
     """a × b over the last axis (both [...,3]); faster than ``np.cross`` on small stacks."""
     out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))
@@ -28,6 +23,46 @@ def cross(a, b):
     return out
 
 
+def cross0(a, b):
+    """a × b over axis 0 (component-major arrays [3,...], broadcast over the rest)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))
+    np.subtract(a[1] * b[2], a[2] * b[1], out=out[0])
+    np.subtract(a[2] * b[0], a[0] * b[2], out=out[1])
+    np.subtract(a[0] * b[1], a[1] * b[0], out=out[2])
+    return out
+
+
+def dot0(a, b):
+    """a · b over axis 0 (component-major arrays)."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _unit0(v):
+    return v / np.maximum(np.sqrt(dot0(v, v)), 1e-12)
+
+
+def _component_major(vertices, *index_arrays):
+    """The vertices [T,K,3] that the index arrays name, as one contiguous [3,T,K'] array, and the
+    index arrays renumbered into it (the few rows needed are copied, not the whole mesh)."""
+    needed, inverse = np.unique(np.concatenate([np.ravel(i) for i in index_arrays]), return_inverse=True)
+    if len(needed) == vertices.shape[1]:             # all of them (a ring): no gather
+        return np.ascontiguousarray(np.moveaxis(vertices, -1, 0)), index_arrays
+    sizes = np.cumsum([0] + [np.size(i) for i in index_arrays])
+    renumbered = [inverse[a:b].reshape(np.shape(i)) for i, a, b in zip(index_arrays, sizes[:-1], sizes[1:])]
+    return np.ascontiguousarray(np.moveaxis(vertices[:, needed], -1, 0)), renumbered
+
+
+def _mwa_sum(V, corners, owner, count):
+    """Σ_f α_f n̂_f [3,T,count] over each vertex's incident faces (V [3,T,K] component-major)."""
+    v, a, b = (V[..., corners[:, k]] for k in range(3))            # [3,T,P]
+    ea, eb = a - v, b - v
+    normal = cross0(ea, eb)
+    sin = np.sqrt(dot0(normal, normal))                              # |ea||eb| sin α
+    angle = np.arctan2(sin, dot0(ea, eb))
+    weighted = normal * (angle / np.maximum(sin, 1e-30))             # α · unit face normal
+    return np.add.reduceat(weighted, np.searchsorted(owner, np.arange(count)), axis=-1)
+
+
 def mwa_normals(vertices, corners, owner, count):
     """Mean-Weighted-by-Angle vertex normals (Jin et al. 2005; paper Sec. 3.2, step 1).
 
@@ -36,14 +71,20 @@ def mwa_normals(vertices, corners, owner, count):
     output row of each face; ``count`` the number of output normals. Returns [T,count,3]:
     normalise(Σ_f α_f n̂_f), α_f the face's interior angle at the vertex.
     """
-    face = vertices[:, corners]                            # [T,P,3 corners,3]
-    ea, eb = face[:, :, 1] - face[:, :, 0], face[:, :, 2] - face[:, :, 0]
-    normal = cross(ea, eb)
-    sin = np.sqrt(np.einsum("tpc,tpc->tp", normal, normal))  # |ea||eb| sin α
-    angle = np.arctan2(sin, np.einsum("tpc,tpc->tp", ea, eb))
-    weighted = normal * (angle / np.maximum(sin, 1e-30))[..., None]  # α · unit face normal
-    starts = np.searchsorted(owner, np.arange(count))
-    return _unit(np.add.reduceat(weighted, starts, axis=1))
+    V, (corners,) = _component_major(vertices, corners)
+    return np.moveaxis(_unit0(_mwa_sum(V, corners, owner, count)), 0, -1)
+
+
+def _frame_axes(vertices, binding, local):
+    """Axes x, y, z and vertex positions p [3,T,N] (component-major) of the frames of Eq. 1."""
+    n = len(binding.vertex_ids)
+    V, (corners, vid, facet) = _component_major(
+        vertices, local(binding.incident_corners), local(binding.vertex_ids), local(binding.facet_corners))
+    x = _unit0(_mwa_sum(V, corners, binding.incident_site, n))
+    p = V[..., vid]
+    centroid = V[..., facet].mean(axis=-1)
+    z = _unit0(cross0(x, centroid - p))
+    return x, cross0(z, x), z, p
 
 
 def site_frames(vertices, binding, local):
@@ -53,13 +94,8 @@ def site_frames(vertices, binding, local):
     [T,N,3,3] with columns x (MWA normal), y = z × x, z = normalise(x × r) (r from v to the
     reference facet's centroid), and the vertex positions p_v [T,N,3].
     """
-    n = len(binding.vertex_ids)
-    x = mwa_normals(vertices, local(binding.incident_corners), binding.incident_site, n)
-    p = vertices[:, local(binding.vertex_ids)]
-    centroid = vertices[:, local(binding.facet_corners)].mean(axis=2)
-    z = _unit(cross(x, centroid - p))
-    y = cross(z, x)
-    return np.stack([x, y, z], axis=-1), p
+    x, y, z, p = _frame_axes(vertices, binding, local)
+    return np.moveaxis(np.stack([x, y, z], axis=-1), 0, -2), np.moveaxis(p, 0, -1)
 
 
 def plate_poses(ring_vertices, binding, layout):
@@ -67,12 +103,17 @@ def plate_poses(ring_vertices, binding, layout):
     (K = ``binding.ring_ids``): plate rotations [T,N,3,3], positions [T,N,3], and the site
     frames F_v [T,N,3,3] they were built from (Eq. 1)."""
     ring = binding.ring_ids
-    rot_v, p_v = site_frames(ring_vertices, binding, lambda ids: np.searchsorted(ring, ids))
+    axes = _frame_axes(ring_vertices, binding, lambda ids: np.searchsorted(ring, ids))
     r_o = np.stack([s.offset_rotation for s in layout.sites])
     p_o = np.stack([s.offset_translation for s in layout.sites])
-    rot = rot_v @ r_o
-    pos = p_v + (rot_v @ p_o[..., None])[..., 0]
-    return rot, pos, rot_v
+    t, n = axes[0].shape[1:]
+    frame, rot, pos = np.empty((t, n, 3, 3)), np.empty((t, n, 3, 3)), np.empty((t, n, 3))
+    for i in range(3):                      # row i of F_v, F_v R_o and p_v + F_v p_o
+        for j in range(3):
+            frame[..., i, j] = axes[j][i]
+            rot[..., i, j] = axes[0][i] * r_o[:, 0, j] + axes[1][i] * r_o[:, 1, j] + axes[2][i] * r_o[:, 2, j]
+        pos[..., i] = axes[3][i] + axes[0][i] * p_o[:, 0] + axes[1][i] * p_o[:, 1] + axes[2][i] * p_o[:, 2]
+    return rot, pos, frame
 
 
 def synthesize(body, layout, betas, pose, trans, fps=60.0, binding=None,
