@@ -423,11 +423,13 @@ def smooth(x, fps, cutoff_hz):
         return x.copy()
     lam = 1.0 / (2.0 - 2.0 * math.cos(2.0 * math.pi * cutoff_hz / fps)) ** 2
     pad = min(t - 1, int(math.ceil(6.0 * fps / cutoff_hz)))
-    ext = np.concatenate([2 * x[:1] - x[pad:0:-1], x, 2 * x[-1:] - x[-2:-pad - 2:-1]], axis=0)
-    w = 2.0 * math.pi * np.fft.rfftfreq(len(ext))
+    x = np.moveaxis(x, 0, -1)                    # time last: the transforms run over contiguous rows
+    ext = np.concatenate([2 * x[..., :1] - x[..., pad:0:-1], x, 2 * x[..., -1:] - x[..., -2:-pad - 2:-1]],
+                         axis=-1)
+    n = ext.shape[-1]
+    w = 2.0 * math.pi * np.fft.rfftfreq(n)
     gain = 1.0 / (1.0 + lam * (2.0 - 2.0 * np.cos(w)) ** 2)
-    spec = np.fft.rfft(ext, axis=0) * gain.reshape((-1,) + (1,) * (x.ndim - 1))
-    return np.fft.irfft(spec, n=len(ext), axis=0)[pad:pad + t]
+    return np.moveaxis(np.fft.irfft(np.fft.rfft(ext, axis=-1) * gain, n=n, axis=-1)[..., pad:pad + t], -1, 0)
 
 
 def smooth_motion(pose, trans, active, fps, cutoff_hz, free):
