@@ -256,11 +256,11 @@ class PlateProblem:
                                 te.append(e), ts.append(s), tp.append(p), tg.append(g)
             key = np.array(te) * count + np.array(ts)            # sorted: built in (e, s) order
             starts = np.concatenate([[0], np.nonzero(np.diff(key))[0] + 1])
-            # dφ, dp [n,3,D] of the group's plates go to rows (rotation, position) × joint columns.
+            # dφ, dp [3,D,n] of the group's plates go to rows (rotation, position) × joint columns.
             base = np.array([[6 * self.used.index(i) * n_unk + col[g] + d for g in general[i] for d in range(3)]
-                             for i in sites], dtype=np.int64)[:, None, :]
-            put_rot = (base + (3 + np.arange(3))[None, :, None] * n_unk).ravel()
-            put_pos = (base + np.arange(3)[None, :, None] * n_unk).ravel()
+                             for i in sites], dtype=np.int64).T[None]
+            put_rot = (base + (3 + np.arange(3))[:, None, None] * n_unk).ravel()
+            put_pos = (base + np.arange(3)[:, None, None] * n_unk).ravel()
             groups.append(dict(slot_keys=key[starts], slot_starts=starts, sites=sites, ext=ext, corners=np.concatenate(corners),
                                put_rot=put_rot, put_pos=put_pos,
                                owner=np.concatenate(owner), vid=vid, facet=facet,
@@ -299,7 +299,7 @@ class PlateProblem:
         return out.reshape(t, len(self.used), 6, self.num_unknowns)
 
     def _group_tangents(self, grp, state, shaped, rest):
-        """dφ, dp [T,n,3,3·count] of a group's plates w.r.t. its ring-deforming joints, by
+        """dφ, dp [T,3,3·count,n] of a group's plates w.r.t. its ring-deforming joints, by
         forward-mode differentiation of Eq. 1 (MWA normal, reference facet) and Eq. 2."""
         g_rot, joints = state["rotations"], state["joints"]
         pk, pm, pw = self.pairs
@@ -313,22 +313,20 @@ class PlateProblem:
         n_ext = len(grp["ext"])
         a = np.zeros((t, n_ext * count, 3))
         a[:, grp["slot_keys"]] = np.add.reduceat(contrib, grp["slot_starts"], axis=1)
-        a = a.reshape(t, n_ext, count, 3)
-        # dV_e / dδ_{g,c} = (G_g e_c) × a_{e,g}; slot s of ext vertex e is its site's s-th joint.
+        a = np.moveaxis(a.reshape(t, n_ext, count, 3), (3, 2), (0, 1))   # [3,count,T,n_ext]
+        # dV_e / dδ_{g,c} = (G_g e_c) × a_{e,g}; slot s of ext vertex e is its site's s-th joint;
+        # direction 3s + c, component-major [3,D,T,n_ext].
         gsel = g_rot[:, grp["joints"][grp["ext_site"]]]                   # [T,n_ext,count,3,3]
-        dv = cross(np.moveaxis(gsel, -1, -2), a[..., None, :])          # [T,n_ext,count,c,3]
-        dv = np.moveaxis(dv, -1, 2).reshape(t, n_ext, 3, count * 3)       # [T,n_ext,3,D]
-        verts = state["vertices"][:, grp["ext"]]
-        return self._frame_tangents(grp, verts, dv)
+        dv = cross0(np.ascontiguousarray(gsel.transpose(3, 2, 4, 0, 1)), a[:, :, None])
+        verts = np.ascontiguousarray(np.moveaxis(state["vertices"][:, grp["ext"]], -1, 0))
+        return self._frame_tangents(grp, verts, dv.reshape(3, 3 * count, t, n_ext))
 
-    def _frame_tangents(self, grp, verts, dv):
+    def _frame_tangents(self, grp, V, dV):
         """Forward-mode derivative of the plates' frames (Eq. 1) and positions (Eq. 2) along the
-        ring-vertex directions ``dv`` [T,n_ext,3,D]; computed component-major ([3,D,T,...]
-        arrays, so every operation runs over long contiguous rows)."""
+        ring-vertex directions ``dV`` [3,D,T,n_ext] at the vertices ``V`` [3,T,n_ext]; computed
+        component-major (every operation runs over long contiguous rows). Returns dφ, dp [T,3,D,n]."""
         corners, owner, vid, facet = grp["corners"], grp["owner"], grp["vid"], grp["facet"]
         n = len(vid)
-        V = np.moveaxis(verts, -1, 0)                                   # [3,T,E]
-        dV = np.moveaxis(dv, (2, 3), (0, 1))                            # [3,D,T,E]
         v, a, b = (V[..., corners[:, k]] for k in range(3))             # [3,T,P]
         dvv, da, db = (dV[..., corners[:, k]] for k in range(3))        # [3,D,T,P]
         ea, eb = a - v, b - v
@@ -357,7 +355,7 @@ class PlateProblem:
         dphi = 0.5 * (cross0(x[:, None], dx) + cross0(y[:, None], dy) + cross0(z[:, None], dz))
         po = self.offset_pos[grp["sites"]].T                              # [3,n]
         dpos = dp + dx * po[0] + dy * po[1] + dz * po[2]
-        return np.moveaxis(dphi, (0, 1), (2, 3)), np.moveaxis(dpos, (0, 1), (2, 3))
+        return np.moveaxis(dphi, 2, 0), np.moveaxis(dpos, 2, 0)
 
 
 def _unit_tangent(u, du):
