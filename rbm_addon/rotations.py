@@ -138,6 +138,8 @@ def matrix_to_quat(m) -> np.ndarray:
     accurate at every angle, π included.
     """
     m = _float(m)
+    if m.ndim == 2:
+        return matrix_to_quat(m[None])[0]
     m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
     m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
     m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
@@ -146,13 +148,18 @@ def matrix_to_quat(m) -> np.ndarray:
                         1 - m00 + m11 - m22, 1 - m00 - m11 + m22], axis=-1)
     best = np.argmax(four_sq, axis=-1)
     r = np.sqrt(np.maximum(np.take_along_axis(four_sq, best[..., None], -1)[..., 0], 1e-30))
-    cand = np.stack([
-        np.stack([r * r, m21 - m12, m02 - m20, m10 - m01], -1),
-        np.stack([m21 - m12, r * r, m10 + m01, m02 + m20], -1),
-        np.stack([m02 - m20, m10 + m01, r * r, m12 + m21], -1),
-        np.stack([m10 - m01, m02 + m20, m12 + m21, r * r], -1),
-    ], axis=-2)
-    q = np.take_along_axis(cand, best[..., None, None], -2)[..., 0, :] / (2 * r[..., None])
+    q = np.stack([r * r, m21 - m12, m02 - m20, m10 - m01], -1)       # w largest: the common case
+    other = np.nonzero(best)
+    if other[0].size:                                                  # x, y or z largest
+        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = np.moveaxis(m[other], 0, -1)
+        rr = r[other] * r[other]
+        cand = np.stack([
+            np.stack([a21 - a12, rr, a10 + a01, a02 + a20], -1),
+            np.stack([a02 - a20, a10 + a01, rr, a12 + a21], -1),
+            np.stack([a10 - a01, a02 + a20, a12 + a21, rr], -1),
+        ], axis=-2)
+        q[other] = np.take_along_axis(cand, best[other][:, None, None] - 1, -2)[:, 0]
+    q = q / (2 * r[..., None])
     return quat_canonical(quat_normalize(q))
 
 
