@@ -36,7 +36,7 @@ from .pose_prior import HINGES as _HINGES
 from .pose_prior import add_prior_terms
 from .rotations import (axis_angle_to_quat, quat_conjugate, quat_continuous, quat_multiply,
                         quat_normalize, quat_to_axis_angle, quat_to_matrix)
-from .synthesis import cross, cross0, dot0, plate_poses
+from .synthesis import cross0, dot0, plate_poses
 from .tracks import SmplMotion
 
 CHUNK_FRAMES = 256
@@ -210,7 +210,7 @@ class PlateProblem:
                         for c in chains]
         # Where the Jacobian's entries go in the flat dense [U,6,n] block of one frame (U = the
         # used plates; rows: position, then rotation): translation ones, then the rigid pairs'
-        # dφ = G_j (component c, column d) and dp = (G_j e_d) × lever (column d, component c).
+        # dφ = G_j and dp = (G_j e_d) × lever (component c, column d).
         row = {i: 6 * u for u, i in enumerate(self.used)}
         three = np.arange(3)
         self.put_trans = np.array([(row[i] + c) * n + c for i in self.used for c in three], dtype=np.int64)
@@ -219,7 +219,7 @@ class PlateProblem:
             if pairs else (np.zeros(0, np.int64), np.zeros(0, np.int64))
         base = np.array([row[i] * n + col[j] for i, j in pairs], dtype=np.int64).reshape(-1, 1, 1)
         self.put_rigid_rot = (base + (3 + three[:, None]) * n + three[None, :]).ravel()
-        self.put_rigid_pos = (base + three[:, None] + three[None, :] * n).ravel()
+        self.put_rigid_pos = (base + three[:, None] * n + three[None, :]).ravel()
         # Skinning pairs (ring vertex k, joint m, weight w) for the deforming joints' tangents.
         pk, pm = np.nonzero(weights > 0)
         self.pairs = (pk, pm, weights[pk, pm])
@@ -291,7 +291,10 @@ class PlateProblem:
         g = g_rot[:, joint]                                                 # [T,Q,3,3]
         lever = pos[:, site] - joints[:, joint]                             # [T,Q,3]
         out[:, self.put_rigid_rot] = g.reshape(t, -1)
-        out[:, self.put_rigid_pos] = cross(np.swapaxes(g, -1, -2), lever[:, :, None, :]).reshape(t, -1)
+        l0, l1, l2 = (lever[..., c, None] for c in range(3))
+        g0, g1, g2 = g[..., 0, :], g[..., 1, :], g[..., 2, :]                # rows of G_j
+        out[:, self.put_rigid_pos] = np.stack([l2 * g1 - l1 * g2, l0 * g2 - l2 * g0, l1 * g0 - l0 * g1],
+                                              axis=2).reshape(t, -1)
         for grp in self.groups:
             dphi, dpos = self._group_tangents(grp, state, shaped, rest)
             out[:, grp["put_rot"]] = dphi.reshape(t, -1)
@@ -718,6 +721,8 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
             sel = np.nonzero(free[s:e])[0] + s
             if len(sel) == 0:
                 continue
+            if len(sel) == e - s:
+                sel = slice(s, e)                 # views, not copies
             st = problem.forward(betas, pose[sel], trans[sel])
             delta = _pose_step(problem, st, shaped, rest, (obs_rot[sel], obs_pos[sel]), valid[sel],
                                pose[sel], net_quat[sel], pinned, sig, scale, w.loss, share, take_mean)

@@ -12,17 +12,6 @@ from .rotations import matrix_to_quat
 from .tracks import RigidBodyTracks
 
 
-def cross(a, b):
-    """a × b over the last axis (both [...,3]); faster than ``np.cross`` on small stacks."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    np.subtract(a1 * b2, a2 * b1, out=out[..., 0])
-    np.subtract(a2 * b0, a0 * b2, out=out[..., 1])
-    np.subtract(a0 * b1, a1 * b0, out=out[..., 2])
-    return out
-
-
 def cross0(a, b):
     """a × b over axis 0 (component-major arrays [3,...], broadcast over the rest)."""
     out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))
