@@ -34,8 +34,8 @@ from .body import JOINT_NAMES
 from .errors import RbmInputError
 from .pose_prior import HINGES as _HINGES
 from .pose_prior import add_prior_terms
-from .rotations import (axis_angle_to_quat, quat_conjugate, quat_continuous, quat_multiply,
-                        quat_normalize, quat_to_axis_angle, quat_to_matrix)
+from .rotations import (axis_angle_to_quat, matrix_to_axis_angle, quat_conjugate, quat_continuous,
+                        quat_multiply, quat_normalize, quat_to_axis_angle, quat_to_matrix)
 from .synthesis import cross0, dot0, plate_poses
 from .tracks import SmplMotion
 
@@ -139,12 +139,6 @@ def right_jacobian_inverse(r):
     out[..., 2, 0] -= half[..., 1]
     out[..., 2, 1] += half[..., 0]
     return out
-
-
-def _rotvec(rot):
-    """Rotation vector of rotation matrices [...,3,3] (angle in [0, π])."""
-    from .rotations import matrix_to_axis_angle
-    return matrix_to_axis_angle(rot)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -274,9 +268,9 @@ class PlateProblem:
     def forward(self, betas, pose, trans):
         """Posed ring, joints, global rotations and the plates (the synthesis forward model)."""
         out = self.body.forward(betas, pose, trans, vertex_ids=self.binding.ring_ids)
-        rot, pos, frame = plate_poses(out.vertices, self.binding, self.layout)
+        rot, pos = plate_poses(out.vertices, self.binding, self.layout)
         return dict(vertices=out.vertices, joints=out.joints, rotations=out.rotations,
-                    plate_rot=rot, plate_pos=pos, frame=frame)
+                    plate_rot=rot, plate_pos=pos)
 
     def jacobians(self, state, shaped, rest):
         """Dense Jacobian [T,U,6,n] of the U used plates (rows: position, then the world
@@ -390,7 +384,7 @@ def _robust(norm, scale, loss):
 def plate_residuals(state, obs_rot, obs_pos):
     """Position (m) and rotation (rotation vector of R_obsᵀ R, rad) residuals [T,N,3] each."""
     r_pos = state["plate_pos"] - obs_pos
-    r_rot = _rotvec(np.swapaxes(obs_rot, -1, -2) @ state["plate_rot"])
+    r_rot = matrix_to_axis_angle(np.swapaxes(obs_rot, -1, -2) @ state["plate_rot"])
     return r_pos, r_rot
 
 

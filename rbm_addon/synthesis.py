@@ -89,20 +89,18 @@ def site_frames(vertices, binding, local):
 
 def plate_poses(ring_vertices, binding, layout):
     """T_w^o = T_w^v T_v^o (paper Eq. 2) of every site from the posed ring vertices [T,K,3]
-    (K = ``binding.ring_ids``): plate rotations [T,N,3,3], positions [T,N,3], and the site
-    frames F_v [T,N,3,3] they were built from (Eq. 1)."""
+    (K = ``binding.ring_ids``): plate rotations [T,N,3,3] and positions [T,N,3]."""
     ring = binding.ring_ids
-    axes = _frame_axes(ring_vertices, binding, lambda ids: np.searchsorted(ring, ids))
+    x, y, z, p = _frame_axes(ring_vertices, binding, lambda ids: np.searchsorted(ring, ids))
     r_o = np.stack([s.offset_rotation for s in layout.sites])
     p_o = np.stack([s.offset_translation for s in layout.sites])
-    t, n = axes[0].shape[1:]
-    frame, rot, pos = np.empty((t, n, 3, 3)), np.empty((t, n, 3, 3)), np.empty((t, n, 3))
-    for i in range(3):                      # row i of F_v, F_v R_o and p_v + F_v p_o
+    t, n = x.shape[1:]
+    rot, pos = np.empty((t, n, 3, 3)), np.empty((t, n, 3))
+    for i in range(3):                      # row i of F_v R_o and of p_v + F_v p_o
         for j in range(3):
-            frame[..., i, j] = axes[j][i]
-            rot[..., i, j] = axes[0][i] * r_o[:, 0, j] + axes[1][i] * r_o[:, 1, j] + axes[2][i] * r_o[:, 2, j]
-        pos[..., i] = axes[3][i] + axes[0][i] * p_o[:, 0] + axes[1][i] * p_o[:, 1] + axes[2][i] * p_o[:, 2]
-    return rot, pos, frame
+            rot[..., i, j] = x[i] * r_o[:, 0, j] + y[i] * r_o[:, 1, j] + z[i] * r_o[:, 2, j]
+        pos[..., i] = p[i] + x[i] * p_o[:, 0] + y[i] * p_o[:, 1] + z[i] * p_o[:, 2]
+    return rot, pos
 
 
 def synthesize(body, layout, betas, pose, trans, fps=60.0, binding=None,
@@ -120,7 +118,7 @@ def synthesize(body, layout, betas, pose, trans, fps=60.0, binding=None,
         raise RbmLayoutError(f"synthesis: the site binding is for {binding.names}, the layout "
                              f"{layout.name!r} has {layout.names}; bind this layout to the body")
     out = body.forward(betas, pose, trans, vertex_ids=binding.ring_ids, displacement=displacement)
-    rot, pos = plate_poses(out.vertices, binding, layout)[:2]
+    rot, pos = plate_poses(out.vertices, binding, layout)
     t, n = pos.shape[:2]
     return RigidBodyTracks(names=list(layout.names), fps=fps, positions=pos,
                            quaternions=matrix_to_quat(rot), valid=np.ones((t, n), dtype=bool),
