@@ -127,7 +127,8 @@ def right_jacobian_inverse(r):
     th = np.clip(theta, 1e-12, math.pi - 1e-3)
     coef = np.where(theta < 1e-4, 1.0 / 12.0 + theta2 / 720.0,
                     1.0 / th ** 2 - (1.0 + np.cos(th)) / (2.0 * th * np.sin(th)))
-    out = coef[..., None, None] * (r[..., :, None] * r[..., None, :])
+    out = r[..., :, None] * r[..., None, :]
+    out *= coef[..., None, None]
     diag = 1.0 - coef * theta2
     half = 0.5 * r
     for i in range(3):
