@@ -43,13 +43,17 @@ def _component_major(vertices, *index_arrays):
 
 def _mwa_sum(V, corners, owner, count):
     """Σ_f α_f n̂_f [3,T,count] over each vertex's incident faces (V [3,T,K] component-major)."""
-    v, a, b = (V[..., corners[:, k]] for k in range(3))            # [3,T,P]
-    ea, eb = a - v, b - v
+    v = V[..., corners[:, 0]]                                        # [3,T,P]
+    ea = V[..., corners[:, 1]]
+    ea -= v
+    eb = V[..., corners[:, 2]]
+    eb -= v
     normal = cross0(ea, eb)
     sin = np.sqrt(dot0(normal, normal))                              # |ea||eb| sin α
     angle = np.arctan2(sin, dot0(ea, eb))
-    weighted = normal * (angle / np.maximum(sin, 1e-30))             # α · unit face normal
-    return np.add.reduceat(weighted, np.searchsorted(owner, np.arange(count)), axis=-1)
+    angle /= np.maximum(sin, 1e-30, out=sin)
+    normal *= angle                                                  # α · unit face normal
+    return np.add.reduceat(normal, np.searchsorted(owner, np.arange(count)), axis=-1)
 
 
 def mwa_normals(vertices, corners, owner, count):
