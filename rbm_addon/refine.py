@@ -40,6 +40,7 @@ from .synthesis import cross0, dot0, plate_poses
 from .tracks import SmplMotion
 
 CHUNK_FRAMES = 256
+SPAN_BLOCK = 64      # spans whose dense Jacobian is formed at once (memory traffic)
 SHARE_HZ = 15.0     # linearisations per second of take (share_frames)
 BETA_FRAMES = 64
 MAX_STEP_RAD = 1.5   # per joint and iteration: a network 120° off is fixed in 3 iterations
@@ -549,7 +550,6 @@ def _pose_step(problem, state, shaped, rest, obs, valid, pose, net_quat, pinned,
     weight = _plate_weights(r_pos, r_rot, valid, sig, scale, loss)              # [m,N]
     anchors, span, slot = _spans_of(valid, share)
     w_span = np.add.reduceat(weight, anchors, axis=0) / np.bincount(span)[:, None]
-    jac = problem.jacobians({k: v[anchors] for k, v in state.items()}, shaped, rest)    # [span,U,6,n]
     # g_t = −J_anchorᵀ W_t r_t, laid out [span, place in span, row] (the solve's right-hand sides):
     # the position rows as they are, the rotation rows through this frame's J_r⁻¹Rᵀ, whose
     # transpose takes r to R r (J_r⁻¹(r)ᵀ r = r).
@@ -558,12 +558,17 @@ def _pose_step(problem, state, shaped, rest, obs, valid, pose, net_quat, pinned,
     scaled[span, slot, :, :3] = r_pos[:, used] * (weight[:, used, None] / sig["pos"][used, None] ** 2)
     scaled[span, slot, :, 3:] = (rot @ r_rot[:, used, :, None])[..., 0] \
         * (weight[:, used, None] / sig["rot"][used, None] ** 2)
-    rhs = -(np.swapaxes(jac.reshape(len(anchors), -1, n), 1, 2)
-            @ np.swapaxes(scaled.reshape(len(anchors), share, -1), 1, 2))           # [span,n,share]
-    rows = _plate_rows(jac, _rotation_maps(r_rot[anchors][:, used], rot[anchors]), sig["pos"][used],
-                       sig["rot"][used], np.sqrt(w_span[:, used]), np.float32)
-    # AᵀA in single precision (a Gauss-Newton step needs no more; the gradient and solve are double)
-    H = (np.swapaxes(rows, 1, 2) @ rows).astype(np.float64)
+    scaled = scaled.reshape(len(anchors), share, -1)
+    dlog = _rotation_maps(r_rot[anchors][:, used], rot[anchors])
+    root_weight = np.sqrt(w_span[:, used])
+    H, rhs = np.empty((len(anchors), n, n)), np.empty((len(anchors), n, share))
+    for b in range(0, len(anchors), SPAN_BLOCK):       # the dense Jacobian a block of spans at a time
+        blk = slice(b, b + SPAN_BLOCK)
+        jac = problem.jacobians({k: v[anchors[blk]] for k, v in state.items()}, shaped, rest)  # [span,U,6,n]
+        rhs[blk] = -(np.swapaxes(jac.reshape(len(jac), -1, n), 1, 2) @ np.swapaxes(scaled[blk], 1, 2))
+        rows = _plate_rows(jac, dlog[blk], sig["pos"][used], sig["rot"][used], root_weight[blk], np.float32)
+        # AᵀA in single precision (a Gauss-Newton step needs no more; the gradient and solve are double)
+        H[blk] = np.swapaxes(rows, 1, 2) @ rows
     prior = np.zeros((m, n))
     _joint_terms(H, prior, pose, net_quat, problem.active, pinned, sig, anchors, take_mean)
     rhs[span, :, slot] += prior
