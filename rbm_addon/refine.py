@@ -181,7 +181,6 @@ class PlateProblem:
         self.local = lambda ids: np.searchsorted(ring, ids)
         weights = body.weights[ring]
         anc = _ancestors(body.parents)
-        self.offset_rot = np.stack([s.offset_rotation for s in layout.sites])
         self.offset_pos = np.stack([s.offset_translation for s in layout.sites])
         b = self.binding
         site_ring, chains, rigid, general = [], [], [], []
@@ -202,8 +201,6 @@ class PlateProblem:
         self.active = [j for j in _depth_first(body.parents) if j in fitted]
         n = self.num_unknowns = 3 + 3 * len(self.active)
         col = {j: 3 + 3 * k for k, j in enumerate(self.active)}
-        self.columns = [np.concatenate([np.arange(3)] + [col[j] + np.arange(3) for j in c])
-                        for c in chains]
         # Where the Jacobian's entries go in the flat dense [U,6,n] block of one frame (U = the
         # used plates; rows: position, then rotation): translation ones, then the rigid pairs'
         # dφ = G_j and dp = (G_j e_d) × lever (component c, column d).
@@ -253,8 +250,8 @@ class PlateProblem:
             key = np.array(te) * count + np.array(ts)            # sorted: built in (e, s) order
             starts = np.concatenate([[0], np.nonzero(np.diff(key))[0] + 1])
             # dφ, dp [3,D,n] of the group's plates go to rows (rotation, position) × joint columns.
-            base = np.array([[6 * self.used.index(i) * n_unk + col[g] + d for g in general[i] for d in range(3)]
-                             for i in sites], dtype=np.int64).T[None]
+            base = np.array([[6 * self.used.index(i) * n_unk + col[g] + d
+                              for g in general[i] for d in range(3)] for i in sites], dtype=np.int64).T[None]
             put_rot = (base + (3 + np.arange(3))[:, None, None] * n_unk).ravel()
             put_pos = (base + np.arange(3)[:, None, None] * n_unk).ravel()
             groups.append(dict(slot_keys=key[starts], slot_starts=starts, sites=sites, ext=ext, corners=np.concatenate(corners),
@@ -489,8 +486,8 @@ def _joint_terms(H, g, pose, net_quat, active, pinned, sig, at=None, take_mean=N
         sl = slice(3 + 3 * a, 6 + 3 * a)
         if H is not None:
             where = np.nonzero(limit_on[:, h])[0]
-            r = row[sel][where]
-            H[where, sl, sl] += r[:, :, None] * r[:, None, :]
+            lim = row[sel][where]
+            H[where, sl, sl] += lim[:, :, None] * lim[:, None, :]
         if g is not None:
             where = np.nonzero(excess[:, h] > 0)[0]
             g[where, sl] -= row[where] * (excess[where, h] / sig["limit"])[:, None]

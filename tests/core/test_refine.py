@@ -82,9 +82,11 @@ def test_analytic_jacobian_matches_finite_differences(body, scale):
     h, worst = 1e-6, 0.0
     for i, chain in enumerate(problem.chains):
         jpos, jrot = jac[:, i, :3], jac[:, i, 3:]
-        outside = np.setdiff1d(np.arange(problem.num_unknowns), problem.columns[i])
+        columns = np.concatenate([np.arange(3)] + [3 + 3 * problem.active.index(j) + np.arange(3)
+                                                   for j in chain])
+        outside = np.setdiff1d(np.arange(problem.num_unknowns), columns)
         assert not np.any(jac[:, i][..., outside])                     # only the chain moves it
-        for k, col in enumerate(problem.columns[i]):
+        for k, col in enumerate(columns):
             joint, axis = (None, k) if k < 3 else (chain[(k - 3) // 3], (k - 3) % 3)
             ends = []
             for sign in (1.0, -1.0):
