@@ -27,6 +27,7 @@ def dot0(a, b):
 
 
 def _unit0(v):
+    """v / |v| over axis 0."""
     return v / np.maximum(np.sqrt(dot0(v, v)), 1e-12)
 
 
