@@ -34,12 +34,13 @@ from .body import JOINT_NAMES
 from .errors import RbmInputError
 from .pose_prior import HINGES as _HINGES
 from .pose_prior import add_prior_terms
-from .rotations import (axis_angle_to_quat, quat_conjugate, quat_continuous, quat_multiply,
-                        quat_normalize, quat_to_axis_angle, quat_to_matrix)
-from .synthesis import cross, plate_poses
+from .rotations import (axis_angle_to_quat, matrix_to_axis_angle, quat_conjugate, quat_continuous,
+                        quat_multiply, quat_normalize, quat_to_axis_angle, quat_to_matrix)
+from .synthesis import cross0, dot0, plate_poses
 from .tracks import SmplMotion
 
 CHUNK_FRAMES = 256
+SPAN_BLOCK = 64      # spans whose dense Jacobian is formed at once (memory traffic)
 SHARE_HZ = 15.0     # linearisations per second of take (share_frames)
 BETA_FRAMES = 64
 MAX_STEP_RAD = 1.5   # per joint and iteration: a network 120° off is fixed in 3 iterations
@@ -127,7 +128,8 @@ def right_jacobian_inverse(r):
     th = np.clip(theta, 1e-12, math.pi - 1e-3)
     coef = np.where(theta < 1e-4, 1.0 / 12.0 + theta2 / 720.0,
                     1.0 / th ** 2 - (1.0 + np.cos(th)) / (2.0 * th * np.sin(th)))
-    out = coef[..., None, None] * (r[..., :, None] * r[..., None, :])
+    out = r[..., :, None] * r[..., None, :]
+    out *= coef[..., None, None]
     diag = 1.0 - coef * theta2
     half = 0.5 * r
     for i in range(3):
@@ -139,12 +141,6 @@ def right_jacobian_inverse(r):
     out[..., 2, 0] -= half[..., 1]
     out[..., 2, 1] += half[..., 0]
     return out
-
-
-def _rotvec(rot):
-    """Rotation vector of rotation matrices [...,3,3] (angle in [0, π])."""
-    from .rotations import matrix_to_axis_angle
-    return matrix_to_axis_angle(rot)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -173,14 +169,6 @@ def _depth_first(parents):
     return order
 
 
-def _runs(columns):
-    """(start in ``columns``, start column, length) of each run of consecutive column numbers."""
-    breaks = np.nonzero(np.diff(columns) != 1)[0] + 1
-    starts = np.concatenate([[0], breaks])
-    ends = np.concatenate([breaks, [len(columns)]])
-    return [(int(a), int(columns[a]), int(b - a)) for a, b in zip(starts, ends)]
-
-
 class PlateProblem:
     """The layout's plates on one body: each site's vertex ring, the joints that move it, the
     unknown columns, and the tangent groups for the joints that deform its ring."""
@@ -193,7 +181,6 @@ class PlateProblem:
         self.local = lambda ids: np.searchsorted(ring, ids)
         weights = body.weights[ring]
         anc = _ancestors(body.parents)
-        self.offset_rot = np.stack([s.offset_rotation for s in layout.sites])
         self.offset_pos = np.stack([s.offset_translation for s in layout.sites])
         b = self.binding
         site_ring, chains, rigid, general = [], [], [], []
@@ -209,35 +196,31 @@ class PlateProblem:
         for i in set(range(len(layout))) - set(self.used):   # plates never seen: no unknowns
             chains[i], rigid[i], general[i] = [], [], []
         self.chains, self.rigid, self.general = chains, rigid, general
-        # Unknowns in depth-first order of the tree, so that every chain is a few runs of
-        # consecutive columns (its normal equations are added with slices, not gathers).
+        # Unknowns in depth-first order of the tree (a joint group of the prior is a run of columns).
         fitted = set().union(*map(set, chains))
         self.active = [j for j in _depth_first(body.parents) if j in fitted]
-        self.num_unknowns = 3 + 3 * len(self.active)
+        n = self.num_unknowns = 3 + 3 * len(self.active)
         col = {j: 3 + 3 * k for k, j in enumerate(self.active)}
-        self.columns = [np.concatenate([np.arange(3)] + [col[j] + np.arange(3) for j in c])
-                        for c in chains]
-        self.runs = [_runs(c) for c in self.columns]
-        # Where each site's rigid and ring-deforming chain joints go among its columns.
-        pairs, self.rigid_slots, self.general_slots = [], [], []
-        for i, chain in enumerate(chains):
-            slot = {j: 3 + 3 * c + np.arange(3) for c, j in enumerate(chain)}
-            q0 = 3 * len(pairs)
-            pairs += [(i, j) for j in rigid[i]]
-            self.rigid_slots.append((np.arange(q0, 3 * len(pairs)),
-                                     np.concatenate([slot[j] for j in rigid[i]] or [np.zeros(0, int)])))
-            self.general_slots.append(np.concatenate([slot[j] for j in general[i]]
-                                                     or [np.zeros(0, int)]))
+        # Where the Jacobian's entries go in the flat dense [U,6,n] block of one frame (U = the
+        # used plates; rows: position, then rotation): translation ones, then the rigid pairs'
+        # dφ = G_j and dp = (G_j e_d) × lever (component c, column d).
+        row = {i: 6 * u for u, i in enumerate(self.used)}
+        three = np.arange(3)
+        self.put_trans = np.array([(row[i] + c) * n + c for i in self.used for c in three], dtype=np.int64)
+        pairs = [(i, j) for i in range(len(layout)) for j in rigid[i]]
         self.rigid_pairs = tuple(np.array(c, dtype=np.int64).reshape(-1) for c in zip(*pairs)) \
             if pairs else (np.zeros(0, np.int64), np.zeros(0, np.int64))
+        base = np.array([row[i] * n + col[j] for i, j in pairs], dtype=np.int64).reshape(-1, 1, 1)
+        self.put_rigid_rot = (base + (3 + three[:, None]) * n + three[None, :]).ravel()
+        self.put_rigid_pos = (base + three[:, None] * n + three[None, :]).ravel()
         # Skinning pairs (ring vertex k, joint m, weight w) for the deforming joints' tangents.
         pk, pm = np.nonzero(weights > 0)
         self.pairs = (pk, pm, weights[pk, pm])
-        self.groups = self._tangent_groups(site_ring, general, anc)
+        self.groups = self._tangent_groups(site_ring, general, anc, col)
 
-    def _tangent_groups(self, site_ring, general, anc):
+    def _tangent_groups(self, site_ring, general, anc, col):
         """Sites grouped by how many ring-deforming joints they have (none: no group)."""
-        b = self.binding
+        b, n_unk = self.binding, self.num_unknowns
         pk, pm, pw = self.pairs
         groups = []
         for count in sorted({len(g) for g in general} - {0}):
@@ -266,7 +249,13 @@ class PlateProblem:
                                 te.append(e), ts.append(s), tp.append(p), tg.append(g)
             key = np.array(te) * count + np.array(ts)            # sorted: built in (e, s) order
             starts = np.concatenate([[0], np.nonzero(np.diff(key))[0] + 1])
+            # dφ, dp [3,D,n] of the group's plates go to rows (rotation, position) × joint columns.
+            base = np.array([[6 * self.used.index(i) * n_unk + col[g] + d
+                              for g in general[i] for d in range(3)] for i in sites], dtype=np.int64).T[None]
+            put_rot = (base + (3 + np.arange(3))[:, None, None] * n_unk).ravel()
+            put_pos = (base + np.arange(3)[:, None, None] * n_unk).ravel()
             groups.append(dict(slot_keys=key[starts], slot_starts=starts, sites=sites, ext=ext, corners=np.concatenate(corners),
+                               put_rot=put_rot, put_pos=put_pos,
                                owner=np.concatenate(owner), vid=vid, facet=facet,
                                joints=np.array([general[i] for i in sites]), count=count,
                                ext_site=np.repeat(np.arange(len(sites)), np.diff(start)),
@@ -278,49 +267,35 @@ class PlateProblem:
     def forward(self, betas, pose, trans):
         """Posed ring, joints, global rotations and the plates (the synthesis forward model)."""
         out = self.body.forward(betas, pose, trans, vertex_ids=self.binding.ring_ids)
-        rot, pos, frame = plate_poses(out.vertices, self.binding, self.layout)
+        rot, pos = plate_poses(out.vertices, self.binding, self.layout)
         return dict(vertices=out.vertices, joints=out.joints, rotations=out.rotations,
-                    plate_rot=rot, plate_pos=pos, frame=frame)
+                    plate_rot=rot, plate_pos=pos)
 
     def jacobians(self, state, shaped, rest):
-        """Per fitted site: (dφ [T,3,n_s], dp [T,3,n_s]) of the plate's world rotation (a left
-        increment exp(φ)R) and position w.r.t. [translation, δ of each chain joint]; None for
-        a site that is not fitted."""
+        """Dense Jacobian [T,U,6,n] of the U used plates (rows: position, then the world
+        rotation as a left increment exp(φ)R) w.r.t. all unknowns (translation, δ of each fitted
+        joint); zero outside each plate's chain."""
         g_rot, joints, pos = state["rotations"], state["joints"], state["plate_pos"]
         t = pos.shape[0]
-        tangent = {}
-        for grp in self.groups:
-            dphi, dpos = self._group_tangents(grp, state, shaped, rest)
-            for n, i in enumerate(grp["sites"]):
-                tangent[i] = (dphi[:, n], dpos[:, n])
+        out = np.zeros((t, len(self.used) * 6 * self.num_unknowns))
+        out[:, self.put_trans] = 1.0
         # Rigid chain joints of every site at once: dφ = G_j, dp = (G_j e_c) × (p − J_j).
         site, joint = self.rigid_pairs
         g = g_rot[:, joint]                                                 # [T,Q,3,3]
         lever = pos[:, site] - joints[:, joint]                             # [T,Q,3]
-        dp = cross(np.swapaxes(g, -1, -2), lever[:, :, None, :])         # [T,Q,c,3]
-        g = np.swapaxes(g, 1, 2).reshape(t, 3, -1)                          # [T,3,3Q]
-        dp = np.moveaxis(dp, 3, 1).reshape(t, 3, -1)
-        out = []
-        for i in range(len(self.chains)):
-            if i not in self.used:
-                out.append(None)
-                continue
-            n_s = len(self.columns[i])
-            jrot = np.zeros((t, 3, n_s))
-            jpos = np.zeros((t, 3, n_s))
-            jpos[:, 0, 0] = jpos[:, 1, 1] = jpos[:, 2, 2] = 1.0
-            q, cols = self.rigid_slots[i]
-            jrot[:, :, cols] = g[:, :, q]
-            jpos[:, :, cols] = dp[:, :, q]
-            if i in tangent:
-                cols = self.general_slots[i]
-                jrot[:, :, cols] = tangent[i][0]
-                jpos[:, :, cols] = tangent[i][1]
-            out.append((jrot, jpos))
-        return out
+        out[:, self.put_rigid_rot] = g.reshape(t, -1)
+        l0, l1, l2 = (lever[..., c, None] for c in range(3))
+        g0, g1, g2 = g[..., 0, :], g[..., 1, :], g[..., 2, :]                # rows of G_j
+        out[:, self.put_rigid_pos] = np.stack([l2 * g1 - l1 * g2, l0 * g2 - l2 * g0, l1 * g0 - l0 * g1],
+                                              axis=2).reshape(t, -1)
+        for grp in self.groups:
+            dphi, dpos = self._group_tangents(grp, state, shaped, rest)
+            out[:, grp["put_rot"]] = dphi.reshape(t, -1)
+            out[:, grp["put_pos"]] = dpos.reshape(t, -1)
+        return out.reshape(t, len(self.used), 6, self.num_unknowns)
 
     def _group_tangents(self, grp, state, shaped, rest):
-        """dφ, dp [T,n,3,3·count] of a group's plates w.r.t. its ring-deforming joints, by
+        """dφ, dp [T,3,3·count,n] of a group's plates w.r.t. its ring-deforming joints, by
         forward-mode differentiation of Eq. 1 (MWA normal, reference facet) and Eq. 2."""
         g_rot, joints = state["rotations"], state["joints"]
         pk, pm, pw = self.pairs
@@ -334,33 +309,31 @@ class PlateProblem:
         n_ext = len(grp["ext"])
         a = np.zeros((t, n_ext * count, 3))
         a[:, grp["slot_keys"]] = np.add.reduceat(contrib, grp["slot_starts"], axis=1)
-        a = a.reshape(t, n_ext, count, 3)
-        # dV_e / dδ_{g,c} = (G_g e_c) × a_{e,g}; slot s of ext vertex e is its site's s-th joint.
+        a = np.moveaxis(a.reshape(t, n_ext, count, 3), (3, 2), (0, 1))   # [3,count,T,n_ext]
+        # dV_e / dδ_{g,c} = (G_g e_c) × a_{e,g}; slot s of ext vertex e is its site's s-th joint;
+        # direction 3s + c, component-major [3,D,T,n_ext].
         gsel = g_rot[:, grp["joints"][grp["ext_site"]]]                   # [T,n_ext,count,3,3]
-        dv = cross(np.moveaxis(gsel, -1, -2), a[..., None, :])          # [T,n_ext,count,c,3]
-        dv = np.moveaxis(dv, -1, 2).reshape(t, n_ext, 3, count * 3)       # [T,n_ext,3,D]
-        verts = state["vertices"][:, grp["ext"]]
-        return self._frame_tangents(grp, verts, dv)
+        dv = cross0(np.ascontiguousarray(gsel.transpose(3, 2, 4, 0, 1)), a[:, :, None])
+        verts = np.ascontiguousarray(np.moveaxis(state["vertices"][:, grp["ext"]], -1, 0))
+        return self._frame_tangents(grp, verts, dv.reshape(3, 3 * count, t, n_ext))
 
-    def _frame_tangents(self, grp, verts, dv):
+    def _frame_tangents(self, grp, V, dV):
         """Forward-mode derivative of the plates' frames (Eq. 1) and positions (Eq. 2) along the
-        ring-vertex directions ``dv`` [T,n_ext,3,D]; computed component-major ([3,D,T,...]
-        arrays, so every operation runs over long contiguous rows)."""
+        ring-vertex directions ``dV`` [3,D,T,n_ext] at the vertices ``V`` [3,T,n_ext]; computed
+        component-major (every operation runs over long contiguous rows). Returns dφ, dp [T,3,D,n]."""
         corners, owner, vid, facet = grp["corners"], grp["owner"], grp["vid"], grp["facet"]
         n = len(vid)
-        V = np.moveaxis(verts, -1, 0)                                   # [3,T,E]
-        dV = np.moveaxis(dv, (2, 3), (0, 1))                            # [3,D,T,E]
         v, a, b = (V[..., corners[:, k]] for k in range(3))             # [3,T,P]
         dvv, da, db = (dV[..., corners[:, k]] for k in range(3))        # [3,D,T,P]
         ea, eb = a - v, b - v
         dea, deb = da - dvv, db - dvv
-        normal = _cross0(ea, eb)
-        dnormal = _cross0(ea[:, None], deb) - _cross0(eb[:, None], dea)
-        sin = np.sqrt(_dot0(normal, normal))
+        normal = cross0(ea, eb)
+        dnormal = cross0(ea[:, None], deb) - cross0(eb[:, None], dea)
+        sin = np.sqrt(dot0(normal, normal))
         inv_sin = 1.0 / np.maximum(sin, 1e-30)
-        dsin = _dot0(normal[:, None], dnormal) * inv_sin
-        cos = _dot0(ea, eb)
-        dcos = _dot0(dea, eb[:, None]) + _dot0(ea[:, None], deb)
+        dsin = dot0(normal[:, None], dnormal) * inv_sin
+        cos = dot0(ea, eb)
+        dcos = dot0(dea, eb[:, None]) + dot0(ea[:, None], deb)
         ratio = np.arctan2(sin, cos) * inv_sin
         dangle = (cos * dsin - sin * dcos) / (sin ** 2 + cos ** 2)
         dratio = (dangle - ratio * dsin) * inv_sin
@@ -371,35 +344,21 @@ class PlateProblem:
         p, dp = V[..., vid], dV[..., vid]
         r = V[..., facet].mean(axis=-1) - p
         dr = dV[..., facet].mean(axis=-1) - dp
-        z, dz = _unit_tangent(_cross0(x, r), _cross0(x[:, None], dr) - _cross0(r[:, None], dx))
-        y = _cross0(z, x)
-        dy = _cross0(z[:, None], dx) - _cross0(x[:, None], dz)
+        z, dz = _unit_tangent(cross0(x, r), cross0(x[:, None], dr) - cross0(r[:, None], dx))
+        y = cross0(z, x)
+        dy = cross0(z[:, None], dx) - cross0(x[:, None], dz)
         # φ = ½ Σ_i f_i × df_i (a left increment of the frame); p_plate = p_v + F p_o.
-        dphi = 0.5 * (_cross0(x[:, None], dx) + _cross0(y[:, None], dy) + _cross0(z[:, None], dz))
+        dphi = 0.5 * (cross0(x[:, None], dx) + cross0(y[:, None], dy) + cross0(z[:, None], dz))
         po = self.offset_pos[grp["sites"]].T                              # [3,n]
         dpos = dp + dx * po[0] + dy * po[1] + dz * po[2]
-        return np.moveaxis(dphi, (0, 1), (2, 3)), np.moveaxis(dpos, (0, 1), (2, 3))
-
-
-def _cross0(a, b):
-    """a × b over axis 0 (component-major arrays, broadcast over the rest)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))
-    np.subtract(a[1] * b[2], a[2] * b[1], out=out[0])
-    np.subtract(a[2] * b[0], a[0] * b[2], out=out[1])
-    np.subtract(a[0] * b[1], a[1] * b[0], out=out[2])
-    return out
-
-
-def _dot0(a, b):
-    """a · b over axis 0 (component-major arrays)."""
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+        return np.moveaxis(dphi, 2, 0), np.moveaxis(dpos, 2, 0)
 
 
 def _unit_tangent(u, du):
     """u/|u| [3,...] and its derivative along du [3,D,...]."""
-    norm = np.sqrt(_dot0(u, u))
+    norm = np.sqrt(dot0(u, u))
     x = u / norm
-    return x, (du - x[:, None] * _dot0(x[:, None], du)) / norm
+    return x, (du - x[:, None] * dot0(x[:, None], du)) / norm
 
 
 # ---------------------------------------------------------------------------------------------
@@ -424,7 +383,7 @@ def _robust(norm, scale, loss):
 def plate_residuals(state, obs_rot, obs_pos):
     """Position (m) and rotation (rotation vector of R_obsᵀ R, rad) residuals [T,N,3] each."""
     r_pos = state["plate_pos"] - obs_pos
-    r_rot = _rotvec(np.swapaxes(obs_rot, -1, -2) @ state["plate_rot"])
+    r_rot = matrix_to_axis_angle(np.swapaxes(obs_rot, -1, -2) @ state["plate_rot"])
     return r_pos, r_rot
 
 
@@ -458,11 +417,13 @@ def smooth(x, fps, cutoff_hz):
         return x.copy()
     lam = 1.0 / (2.0 - 2.0 * math.cos(2.0 * math.pi * cutoff_hz / fps)) ** 2
     pad = min(t - 1, int(math.ceil(6.0 * fps / cutoff_hz)))
-    ext = np.concatenate([2 * x[:1] - x[pad:0:-1], x, 2 * x[-1:] - x[-2:-pad - 2:-1]], axis=0)
-    w = 2.0 * math.pi * np.fft.rfftfreq(len(ext))
+    x = np.moveaxis(x, 0, -1)                    # time last: the transforms run over contiguous rows
+    ext = np.concatenate([2 * x[..., :1] - x[..., pad:0:-1], x, 2 * x[..., -1:] - x[..., -2:-pad - 2:-1]],
+                         axis=-1)
+    n = ext.shape[-1]
+    w = 2.0 * math.pi * np.fft.rfftfreq(n)
     gain = 1.0 / (1.0 + lam * (2.0 - 2.0 * np.cos(w)) ** 2)
-    spec = np.fft.rfft(ext, axis=0) * gain.reshape((-1,) + (1,) * (x.ndim - 1))
-    return np.fft.irfft(spec, n=len(ext), axis=0)[pad:pad + t]
+    return np.moveaxis(np.fft.irfft(np.fft.rfft(ext, axis=-1) * gain, n=n, axis=-1)[..., pad:pad + t], -1, 0)
 
 
 def smooth_motion(pose, trans, active, fps, cutoff_hz, free):
@@ -487,18 +448,6 @@ def _diagonal_blocks(H):
                                            strides=(st[0], 3 * (st[1] + st[2]), st[1], st[2]))
 
 
-def _rotation_pull(H, g, quat, target, active, sigma):
-    """(log(targetᵀ R) / σ)² on every fitted joint (σ [A] or scalar), in place; H or g may be
-    None (that part is not wanted)."""
-    r = quat_to_axis_angle(quat_multiply(quat_conjugate(target[:, active]), quat[:, active]))
-    sigma = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (len(active),))[None, :, None]
-    if H is not None:
-        jr = right_jacobian_inverse(r) / sigma[..., None]
-        _diagonal_blocks(H)[...] += np.swapaxes(jr, -1, -2) @ jr
-    if g is not None:          # J_r⁻¹(r)ᵀ r = r: the gradient needs no Jacobian
-        g[:, 3:] -= (r / sigma ** 2).reshape(len(g), -1)
-
-
 def _hinge_excess(pose, active, sig):
     """Hyperextension beyond the margin (rad, > 0 when the limit acts) [T,len(_HINGES)]; −inf
     for a hinge joint that is not fitted."""
@@ -509,49 +458,68 @@ def _hinge_excess(pose, active, sig):
     return out
 
 
-def _joint_terms(H, g, pose, net_quat, active, pinned, sig, limit_on=None, take_mean=None):
+def _joint_terms(H, g, pose, net_quat, active, pinned, sig, at=None, take_mean=None):
     """Prior (closeness to the network; ``pinned`` [A]: the joint carries a plate's segment),
     the anatomical prior (:func:`pose_prior.add_prior_terms`; ``take_mean`` [24,3] the take's
-    current mean pose) and hinge limits, on every fitted joint, in place. H or g may be None;
-    ``limit_on`` [T,len(_HINGES)] says where a limit's curvature enters H (default: where it acts)."""
-    _rotation_pull(H, g, axis_angle_to_quat(pose), net_quat, active,
-                   np.where(pinned, sig["prior"], sig["prior_free"]))
-    add_prior_terms(H, g, pose, active, right_jacobian_inverse, take_mean, **sig["prior_scales"])
+    current mean pose) and hinge limits, on every fitted joint, in place: ``g`` [T,n] at every
+    frame; ``H`` [len(at),n,n] at the frames ``at`` (default all), the first frames of spans
+    running to the next, a limit's curvature wherever its span is over the limit. H or g may be None."""
+    sel = slice(None) if at is None else at
+    # (log(R_netᵀ R_j) / σ)² on every fitted joint; J_r⁻¹(r)ᵀ r = r: the gradient needs no Jacobian.
+    r = quat_to_axis_angle(quat_multiply(quat_conjugate(net_quat[:, active]),
+                                         axis_angle_to_quat(pose[:, active])))
+    sigma = np.where(pinned, sig["prior"], sig["prior_free"])[None, :, None]
+    if H is not None:
+        jr = right_jacobian_inverse(r[sel]) / sigma[..., None]
+        _diagonal_blocks(H)[...] += np.swapaxes(jr, -1, -2) @ jr
+    if g is not None:
+        g[:, 3:] -= (r / sigma ** 2).reshape(len(g), -1)
+    jr = right_jacobian_inverse(pose[:, active])
+    add_prior_terms(H, g, pose, active, jr, take_mean, at=at, **sig["prior_scales"])
     excess = _hinge_excess(pose, active, sig)
-    limit_on = excess > 0 if limit_on is None else limit_on
+    limit_on = excess > 0 if at is None else np.maximum.reduceat(excess > 0, at, axis=0)
     for h, (joint, axis, sign) in enumerate(_HINGES):
-        where = np.nonzero((limit_on[:, h] if H is not None else False) | (excess[:, h] > 0))[0]
-        if joint not in active or len(where) == 0:
+        if joint not in active:
             continue
         a = active.index(joint)
-        row = sign * right_jacobian_inverse(pose[where, joint])[:, axis, :] / sig["limit"]
+        row = sign * jr[:, a, axis, :] / sig["limit"]                              # [T,3]
         sl = slice(3 + 3 * a, 6 + 3 * a)
         if H is not None:
-            r = row * limit_on[where, h, None]
-            H[where, sl, sl] += r[:, :, None] * r[:, None, :]
+            where = np.nonzero(limit_on[:, h])[0]
+            lim = row[sel][where]
+            H[where, sl, sl] += lim[:, :, None] * lim[:, None, :]
         if g is not None:
-            g[where, sl] -= row * (np.maximum(excess[where, h], 0) / sig["limit"])[:, None]
+            where = np.nonzero(excess[:, h] > 0)[0]
+            g[where, sl] -= row[where] * (excess[where, h] / sig["limit"])[:, None]
+
+
+def _plate_rows(jac, dlog, sig_pos, sig_rot, root_weight, dtype=np.float64):
+    """Weighted rows [T,6U,n] of the plates' Jacobian ``jac`` [T,U,6,n]: position rows / σ, rotation
+    rows through the rotation-residual map ``dlog`` = J_r⁻¹Rᵀ [T,U,3,3] / σ, times √weight [T,U]."""
+    t, u, _, n = jac.shape
+    rows = np.empty((t, u, 6, n), dtype=dtype)
+    np.multiply(jac[:, :, :3], (root_weight / sig_pos)[:, :, None, None], out=rows[:, :, :3])
+    np.matmul(dlog * (root_weight / sig_rot)[:, :, None, None], jac[:, :, 3:], out=rows[:, :, 3:])
+    return rows.reshape(t, 6 * u, n)
+
+
+def _rotation_maps(r_rot, plate_rot):
+    """J_r⁻¹(r) Rᵀ [...,3,3]: d r / dφ of the rotation residual r = log(R_obsᵀ R) for a left
+    increment exp(φ)R."""
+    return right_jacobian_inverse(r_rot) @ np.swapaxes(plate_rot, -1, -2)
 
 
 def _plate_terms(problem, H, g, state, jac, obs, valid, sig, scale, loss):
     """Σ over fitted plates of w·AᵀA and −w·Aᵀr (IRLS), in place; returns the weights [T,N],
     the weighted Jacobian rows [T,6U,n] and residuals [T,6U] of the U fitted plates."""
+    used = problem.used
     r_pos, r_rot = plate_residuals(state, *obs)
     weight = _plate_weights(r_pos, r_rot, valid, sig, scale, loss)
-    t = weight.shape[0]
-    rows = np.zeros((t, 6 * len(problem.used), problem.num_unknowns))
-    res = np.empty((t, 6 * len(problem.used)))
-    used = problem.used
-    dlogs = right_jacobian_inverse(r_rot[:, used]) @ np.swapaxes(state["plate_rot"][:, used], -1, -2)
-    for k, i in enumerate(used):
-        jrot, jpos = jac[i]
-        dlog = dlogs[:, k]
-        sw = np.sqrt(weight[:, i])[:, None, None]
-        a = np.concatenate([jpos / sig["pos"][i], (dlog @ jrot) / sig["rot"][i]], axis=1) * sw
-        res[:, 6 * k:6 * k + 6] = np.concatenate([r_pos[:, i] / sig["pos"][i],
-                                                  r_rot[:, i] / sig["rot"][i]], axis=1) * sw[..., 0]
-        for ia, ca, na in problem.runs[i]:
-            rows[:, 6 * k:6 * k + 6, ca:ca + na] = a[:, :, ia:ia + na]
+    sw = np.sqrt(weight[:, used])
+    rows = _plate_rows(jac, _rotation_maps(r_rot[:, used], state["plate_rot"][:, used]),
+                       sig["pos"][used], sig["rot"][used], sw)
+    res = (np.concatenate([r_pos[:, used] / sig["pos"][used, None], r_rot[:, used] / sig["rot"][used, None]],
+                          axis=-1) * sw[..., None]).reshape(len(weight), -1)
     # AᵀA in single precision (half the time of the biggest product; a Gauss-Newton step does not
     # need more: the gradient, the priors and the solve stay double).
     rows32 = rows.astype(np.float32)
@@ -579,32 +547,27 @@ def _pose_step(problem, state, shaped, rest, obs, valid, pose, net_quat, pinned,
     weight = _plate_weights(r_pos, r_rot, valid, sig, scale, loss)              # [m,N]
     anchors, span, slot = _spans_of(valid, share)
     w_span = np.add.reduceat(weight, anchors, axis=0) / np.bincount(span)[:, None]
-    jac = problem.jacobians({k: v[anchors] for k, v in state.items()}, shaped, rest)
-    dlog = right_jacobian_inverse(r_rot[:, used]) @ np.swapaxes(state["plate_rot"][:, used], -1, -2)
-    # g_t = −J_anchorᵀ W_t r_t, laid out [span, unknown, place in span] (the solve's right-hand
-    # sides): the position rows as they are, the rotation rows through this frame's J_r⁻¹Rᵀ.
+    # g_t = −J_anchorᵀ W_t r_t, laid out [span, place in span, row] (the solve's right-hand sides):
+    # the position rows as they are, the rotation rows through this frame's J_r⁻¹Rᵀ, whose
+    # transpose takes r to R r (J_r⁻¹(r)ᵀ r = r).
+    rot = state["plate_rot"][:, used]
     scaled = np.zeros((len(anchors), share, len(used), 6))
     scaled[span, slot, :, :3] = r_pos[:, used] * (weight[:, used, None] / sig["pos"][used, None] ** 2)
-    scaled[span, slot, :, 3:] = (np.swapaxes(dlog, -1, -2) @ r_rot[:, used, :, None])[..., 0] \
+    scaled[span, slot, :, 3:] = (rot @ r_rot[:, used, :, None])[..., 0] \
         * (weight[:, used, None] / sig["rot"][used, None] ** 2)
-    rows = np.zeros((len(anchors), 6 * len(used), n), dtype=np.float32)
-    rhs = np.zeros((len(anchors), n, share))
-    for k, i in enumerate(used):
-        jrot, jpos = jac[i]
-        sw = np.sqrt(w_span[:, i])[:, None, None]
-        a = np.concatenate([jpos / sig["pos"][i], (dlog[anchors, k] @ jrot) / sig["rot"][i]], axis=1) * sw
-        grad = np.swapaxes(np.concatenate([jpos, jrot], axis=1), 1, 2) \
-            @ np.swapaxes(scaled[:, :, k], 1, 2)                              # [span,n_s,share]
-        for ia, ca, na in problem.runs[i]:          # the chain's runs of consecutive columns
-            rows[:, 6 * k:6 * k + 6, ca:ca + na] = a[:, :, ia:ia + na]
-            rhs[:, ca:ca + na] -= grad[:, ia:ia + na]
-    # AᵀA in single precision (a Gauss-Newton step needs no more; the gradient and solve are double)
-    H = (np.swapaxes(rows, 1, 2) @ rows).astype(np.float64)
-    limit_on = np.maximum.reduceat(_hinge_excess(pose, problem.active, sig) > 0, anchors, axis=0)
-    _joint_terms(H, None, pose[anchors], net_quat[anchors], problem.active, pinned, sig, limit_on,
-                 take_mean)
+    scaled = scaled.reshape(len(anchors), share, -1)
+    dlog = _rotation_maps(r_rot[anchors][:, used], rot[anchors])
+    root_weight = np.sqrt(w_span[:, used])
+    H, rhs = np.empty((len(anchors), n, n)), np.empty((len(anchors), n, share))
+    for b in range(0, len(anchors), SPAN_BLOCK):       # the dense Jacobian a block of spans at a time
+        blk = slice(b, b + SPAN_BLOCK)
+        jac = problem.jacobians({k: v[anchors[blk]] for k, v in state.items()}, shaped, rest)  # [span,U,6,n]
+        rhs[blk] = -(np.swapaxes(jac.reshape(len(jac), -1, n), 1, 2) @ np.swapaxes(scaled[blk], 1, 2))
+        rows = _plate_rows(jac, dlog[blk], sig["pos"][used], sig["rot"][used], root_weight[blk], np.float32)
+        # AᵀA in single precision (a Gauss-Newton step needs no more; the gradient and solve are double)
+        H[blk] = np.swapaxes(rows, 1, 2) @ rows
     prior = np.zeros((m, n))
-    _joint_terms(None, prior, pose, net_quat, problem.active, pinned, sig, take_mean=take_mean)
+    _joint_terms(H, prior, pose, net_quat, problem.active, pinned, sig, anchors, take_mean)
     rhs[span, :, slot] += prior
     return np.linalg.solve(H, rhs)[span, :, slot]
 
@@ -755,6 +718,8 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
             sel = np.nonzero(free[s:e])[0] + s
             if len(sel) == 0:
                 continue
+            if len(sel) == e - s:
+                sel = slice(s, e)                 # views, not copies
             st = problem.forward(betas, pose[sel], trans[sel])
             delta = _pose_step(problem, st, shaped, rest, (obs_rot[sel], obs_pos[sel]), valid[sel],
                                pose[sel], net_quat[sel], pinned, sig, scale, w.loss, share, take_mean)
