@@ -88,7 +88,7 @@ class RefineWeights:
     loss_scale: float = 3.0
     loss_anneal: float = 8.0
     prior_deg: float = 30.0
-    prior_free_deg: float = 15.0
+    prior_free_deg: float = 30.0
     limit_deg: float = 1.0
     limit_margin_deg: float = 5.0
     hinge: float = 1.0

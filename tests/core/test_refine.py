@@ -21,7 +21,10 @@ PINNED = [J[s.segment] for s in LAYOUT.sites]
 UNPLATED = [J[n] for n in ("left_foot", "right_foot", "left_hand", "right_hand")]
 # Pure fit: no pull towards the (perturbed) start on the pinned joints, no anatomical prior (the
 # random truth is no anatomical pose), no temporal smoothing, β kept (the start has the true shape).
-FIT = RefineWeights(prior_deg=1e4, smooth_hz=0.0, betas=0.0, hinge=0, anatomy=0, anatomy_within=0)
+# Only the plates and the network prior (= the truth on the joints no plate pins down, held at
+# 15°: without the anatomical prior nothing else holds the spine split and the collars).
+FIT = RefineWeights(prior_deg=1e4, prior_free_deg=15.0, smooth_hz=0.0, betas=0.0, hinge=0, anatomy=0,
+                    anatomy_within=0)
 
 
 @pytest.fixture(scope="module")
