@@ -7,6 +7,7 @@ import pytest
 
 from rbm_addon.body import JOINT_NAMES, load_body
 from rbm_addon.rotations import axis_angle_to_matrix, axis_angle_to_quat, geodesic_angle
+from training.motion import cache as motion_cache
 from training.motion import load_motion, read_source
 from training.motion.cache import CONVERTING_MODULES, cache_path, code_version
 from training.motion.to_smpl import TARGET_FPS, mapped_source_joints, smpl_joints, to_smpl
@@ -102,7 +103,7 @@ def test_cache_round_trip_and_key(shared_data, body, tmp_path):
 
 def test_cache_version_follows_the_converting_code(tmp_path):
     # An edit to to_smpl (or any converting module) nobody versioned must still give new keys.
-    here = os.path.dirname(os.path.abspath(cache_path.__code__.co_filename))
+    here = os.path.dirname(motion_cache.__file__)
     for name in CONVERTING_MODULES:
         shutil.copy(os.path.join(here, name), tmp_path / name)
     same = code_version(tmp_path)
