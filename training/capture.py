@@ -71,6 +71,9 @@ def joint_below(segment: str):
     return children[0] if len(children) == 1 else None
 
 
+EFFECT_NAMES = ("performer", "tpose", "offsets", "soft_tissue", "marker_noise", "occlusion")
+
+
 @dataclass(frozen=True)
 class Effects:
     """Which capture effects are on, and their sizes (module docstring; docs/capture.md)."""
@@ -102,11 +105,10 @@ class Effects:
 
     def only(self, *names) -> "Effects":
         """A copy with exactly the effects ``names`` on (sizes kept)."""
-        flags = ("performer", "tpose", "offsets", "soft_tissue", "marker_noise", "occlusion")
-        unknown = [n for n in names if n not in flags]
+        unknown = [n for n in names if n not in EFFECT_NAMES]
         if unknown:
-            raise ValueError(f"unknown capture effects {unknown}; choose from {list(flags)}")
-        return dataclasses.replace(self, **{f: f in names for f in flags})
+            raise ValueError(f"unknown capture effects {unknown}; choose from {list(EFFECT_NAMES)}")
+        return dataclasses.replace(self, **{f: f in names for f in EFFECT_NAMES})
 
 
 CLEAN = Effects()

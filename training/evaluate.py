@@ -1,18 +1,20 @@
 """Evaluate an ONNX regressor the way a capture stresses it:
 ``python -m training.evaluate --model PATH.onnx [--split test|val|all] [--capture realistic|clean]
-[--layout NAME|FILE.json] [--seed N] [--motion DIR] [--json] [--report DIR]``.
+[--effects NAMES] [--layout NAME|FILE.json] [--seed N] [--motion DIR] [--no-refine] [--from-truth]
+[--json] [--report DIR]``.
 
 Every motion file of the chosen performers under ``--motion`` (default ``../shared/data/motion``;
 ``--split test``, the default: ``training.motion.TEST_PERFORMERS``, never trained on nor used to
 pick a checkpoint; ``val``: the validation performers; ``all``: every file) is one take, once per
 trial (a trial stored in several dialects is taken from the first folder in sorted order). Each take goes
 through the capture simulator ``training.capture`` (``--capture realistic``, the default: every
-effect; ``clean``: virtual plates on the model itself) with the RBMs of ``--layout`` (default: the
+effect; ``clean``: virtual plates on the model itself; ``--effects``: exactly the named effects) with the RBMs of ``--layout`` (default: the
 model's; plates outside the layout are absent, masked), seeded by ``[--seed, take index]``; it is
 calibrated on its T-pose as a user does (``capture.solver_input``) and solved by
 :func:`solve_take` (``rbm_addon.solver.solve``). The metrics are those of :mod:`training.metrics`
 (docs/evaluation.md), over the take's own frames; the prepended T-pose is scored apart
-(``tpose_mpjpe_mm``). ``--json`` prints the totals as one JSON object on the last stdout line;
+(``tpose_mpjpe_mm``). ``--from-truth`` refines from the truth instead of the network's motion
+(:func:`refine_from_truth`: the floor the plates' own errors leave). ``--json`` prints the totals as one JSON object on the last stdout line;
 ``--report DIR`` writes ``report.md`` and plots (docs/evaluation.md).
 """
 from __future__ import annotations
@@ -30,7 +32,7 @@ from rbm_addon.errors import RbmError, RbmInputError
 from rbm_addon.layout import load_layout
 from rbm_addon.tracks import RigidBodyTracks
 
-from .capture import PROTOCOLS, REALISTIC, capture, solver_input
+from .capture import EFFECT_NAMES, PROTOCOLS, REALISTIC, capture, solver_input
 from .metrics import sequence_errors, summarize
 
 FPS = 60.0
@@ -71,14 +73,27 @@ def solver_options(args) -> dict:
     return {"threads": 1, "refine": getattr(args, "refine", True)}
 
 
-def evaluate_motions(motions, solve, body, layout, effects=REALISTIC, seed: int = SEED, sites=None):
+def refine_from_truth(tracks, truth, layout, body):
+    """Refinement started from (and pulled towards) the capture's ``truth`` instead of the
+    network's motion: what the plates' own errors cost with a perfect start, the floor of the
+    refined solve under a protocol (``--from-truth``; docs/refine.md)."""
+    from rbm_addon.refine import refine_solution
+    from rbm_addon.tracks import SmplMotion
+
+    start = SmplMotion(truth.betas.copy(), truth.poses.copy(), truth.trans.copy(), truth.fps)
+    return refine_solution(start, tracks, layout, body)
+
+
+def evaluate_motions(motions, solve, body, layout, effects=REALISTIC, seed: int = SEED, sites=None,
+                     from_truth=False):
     """(summary, per-take rows) for ``motions`` [(name, SmplMotion at 60 Hz)].
 
     Take ``index`` is captured by ``training.capture.capture`` with ``layout``'s plates and
     ``effects``, from :func:`take_rng`, calibrated (``capture.solver_input``), completed to the
     solver's ``sites`` (default the layout's; absent plates masked) and solved by
     ``solve(tracks) -> SmplMotion`` (:func:`solve_take` with a model bound, or one injected in
-    tests). Each row also holds ``name`` and the frames it was scored on.
+    tests); with ``from_truth``, ``solve(tracks, truth)`` also gets the capture's truth
+    (:func:`refine_from_truth`). Each row also holds ``name`` and the frames it was scored on.
     """
     binding = layout.bind(body)
     rows = []
@@ -90,7 +105,8 @@ def evaluate_motions(motions, solve, body, layout, effects=REALISTIC, seed: int 
         tracks, _ = solver_input(cap, body, layout, binding)
         tracks = masked_sites(tracks, sites or layout.names)
         tracks.metadata["source"] = name
-        row = sequence_errors(body, solve(tracks), cap.truth, start=cap.motion_start, tpose=cap.tpose)
+        solved = solve(tracks, cap.truth) if from_truth else solve(tracks)
+        row = sequence_errors(body, solved, cap.truth, start=cap.motion_start, tpose=cap.tpose)
         rows.append(dict(row, name=name, start=cap.motion_start))
     return summarize(rows), rows
 
@@ -157,6 +173,8 @@ def main(argv=None) -> int:
                          "checkpoint), val (the validation performers) or all (every file under --motion)")
     ap.add_argument("--capture", choices=sorted(PROTOCOLS), default="realistic",
                     help="capture protocol (training/capture.py): realistic (default) or clean")
+    ap.add_argument("--effects", metavar="NAMES", help="capture with exactly these effects of the realistic "
+                    "protocol, comma-separated (" + ", ".join(EFFECT_NAMES) + "); replaces --capture")
     ap.add_argument("--layout", default=None, help="RBM layout of the capture: a preset (rbm-all, A-F) or a "
                     "layout JSON; plates outside it are absent (default: the model's layout)")
     ap.add_argument("--seed", type=int, default=SEED, help=f"seed of the capture simulation (default {SEED})")
@@ -165,6 +183,9 @@ def main(argv=None) -> int:
     ap.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
                     help="refine the network's motion to the plates, as the product does (default on; "
                          "docs/refine.md)")
+    ap.add_argument("--from-truth", action="store_true", help="refine from the capture's truth instead of "
+                    "the network's motion (the network is not run): the floor that the plates' own "
+                    "errors leave under the protocol (docs/refine.md)")
     args = ap.parse_args(argv)
 
     from rbm_addon.body import load_body
@@ -177,13 +198,18 @@ def main(argv=None) -> int:
         body = load_body("open")
         motions = load_motions(args.motion, body, args.split)
         loaded = time.perf_counter()
-        solve = functools.partial(solve_take, model=args.model, **solver_options(args))
-        summary, rows = evaluate_motions(motions, solve, body, layout, PROTOCOLS[args.capture],
-                                         args.seed, sites=model_layout.names)
-    except RbmError as exc:
+        effects = REALISTIC.only(*args.effects.split(",")) if args.effects else PROTOCOLS[args.capture]
+        if args.from_truth:
+            solve = functools.partial(refine_from_truth, layout=model_layout, body=body)
+        else:
+            solve = functools.partial(solve_take, model=args.model, **solver_options(args))
+        summary, rows = evaluate_motions(motions, solve, body, layout, effects, args.seed,
+                                         sites=model_layout.names, from_truth=args.from_truth)
+    except (RbmError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    summary.update(model=os.path.basename(args.model), capture=args.capture, layout=layout.name,
+    summary.update(model=os.path.basename(args.model), capture=args.effects or args.capture,
+                   from_truth=args.from_truth, layout=layout.name,
                    split=args.split, seed=args.seed, seconds=round(time.perf_counter() - loaded, 2),
                    load_seconds=round(loaded - start, 2))
     if args.report:

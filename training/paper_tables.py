@@ -1,9 +1,10 @@
 """The paper's tables at our scale, at one equal budget (a script, not a test):
-``python -m training.paper_tables --budget-minutes 30 --seeds 0 1 [--rows ...] [--out DIR]``.
+``python -m training.paper_tables --budget-minutes 30 --seeds 0 1 [--rows ...] [--max-steps N] [--out DIR]``.
 
 Every row trains from scratch with the same data, window, schedule, batch size, torch threads and
-wall-clock budget, and differs from the base config (``training/configs/rbm_all_geo.json``) only
-in what its name says:
+budget (wall-clock minutes, and ``--max-steps`` steps when given: the learning-rate schedule follows
+whichever is spent first), and differs from the base config (``training/configs/rbm_all_geo.json``)
+only in what its name says:
 
 - ``table3``: pose normalisation (paper Eq. 4-9) on/off x geodesic / MSE-axis-angle pose loss
   (``norm+geo`` is the base; "off" = ``training.dataset.raw_features``);
@@ -13,11 +14,22 @@ in what its name says:
 - ``changes``: the training changes of issue 12, each added alone to the base: FK joint loss,
   FK joint + velocity loss, T-pose prefix + standing still, plate gaps of 0.1-2 s.
 
-Each run's last model is scored on the validation performers' fixed windows (120 frames every
-``val_stride``, no noise, clean synthesis), per layout it serves: mean joint angle error (24
-joints, deg) and window MPJPE (FK of predicted pose and translation on the true body, mm). The
-results go to ``DIR/results.json`` and ``DIR/tables.md`` (mean ± spread over seeds), rewritten
-after every run; finished runs are skipped when the script is started again (resumable).
+A row whose config is another row's (``transformer`` is ``norm+geo``) reuses that row's runs.
+Each run's last model is scored per layout it serves on the validation performers, network alone:
+
+- ``clean``: the fixed validation windows of training (120 frames every ``val_stride``, clean
+  synthesis, no noise);
+- ``realistic``: the same performers' takes through the realistic capture simulator
+  (``training.capture``: T-pose, calibration, soft tissue, occlusion, marker noise and Kabsch
+  fits, seeded per take as ``training.evaluate`` seeds them), cut into windows of the take's own
+  frames every ``val_stride``; features of the run's own kind, so the raw-feature rows are scored
+  the same way as the rest.
+
+Metrics: mean joint angle error (24 joints, deg) and window MPJPE (FK of the predicted pose and
+translation on the true body, mm). Each run's result is its own file ``DIR/results/ROW-sSEED.json``
+(so several processes, e.g. one per seed, can share ``DIR``); ``DIR/tables.md`` (mean ± half-range
+over seeds) is rewritten after every run; finished runs are skipped when the script is started
+again (resumable).
 """
 from __future__ import annotations
 
@@ -30,12 +42,18 @@ import time
 
 import numpy as np
 
-from rbm_addon.layout import PRESET_NAMES
+from rbm_addon.file_io import write_json, write_text
+from rbm_addon.layout import PRESET_NAMES, preset
 
 from . import train
+from .capture import REALISTIC, capture, solver_input
+from .dataset import FEATURES
+from .evaluate import SEED, masked_sites, take_rng
+from .losses import SmplLoss
 
 ROOT = train.ROOT
 BASE = os.path.join(ROOT, "training", "configs", "rbm_all_geo.json")
+METRICS = ("angle_deg", "mpjpe_mm")
 SHARED_LAYOUTS = dict({"rbm-all": 2}, **{n: 1 for n in PRESET_NAMES[1:]})
 
 
@@ -79,33 +97,93 @@ def rows(base: dict) -> dict:
     return out
 
 
-def score(state: dict, config: dict) -> dict:
-    """{layout: {angle_deg, mpjpe_mm}} from a run's last validation."""
-    last = state["history"][-1]
-    layouts = train.val_layouts(config)
+def score(val: dict, layouts: list) -> dict:
+    """{layout: {angle_deg, mpjpe_mm}} of a ``train.validate`` result over ``layouts``."""
     if len(layouts) == 1:
-        return {layouts[0]: {k: last[k] for k in ("angle_deg", "mpjpe_mm") if k in last}}
-    return {n: {k: last[f"{k}@{n}"] for k in ("angle_deg", "mpjpe_mm") if f"{k}@{n}" in last}
-            for n in layouts}
+        return {layouts[0]: {k: val[k] for k in METRICS if k in val}}
+    return {n: {k: val[f"{k}@{n}"] for k in METRICS if f"{k}@{n}" in val} for n in layouts}
+
+
+def realistic_takes(items, body, layout_name: str) -> list:
+    """[(calibrated tracks, truth SmplMotion, first frame of the motion)] of validation ``items``
+    as the realistic protocol captures them with preset ``layout_name``'s plates (take ``index``
+    seeded by ``training.evaluate.take_rng(SEED, index)``)."""
+    layout = preset(layout_name)
+    binding = layout.bind(body)
+    out = []
+    for index, item in enumerate(items):
+        cap = capture(item.motion, body, layout, take_rng(SEED, index), REALISTIC, binding)
+        tracks, _ = solver_input(cap, body, layout, binding)
+        out.append((tracks, cap.truth, cap.motion_start))
+    return out
+
+
+def realistic_batches(config: dict, takes: dict, body, batch: int = 64) -> dict:
+    """{layout: [torch batches]} like training's validation batches, from ``takes`` ({layout:
+    :func:`realistic_takes`}): the config's features of each take's plates (the model's sites;
+    the layout's missing ones masked), cut into ``window``-frame windows every ``val_stride``
+    frames of the take's own motion, with the truth as targets."""
+    layout = preset(config.get("layout", "rbm-all"))
+    features = FEATURES[config.get("features", "normalized")]
+    window, stride = int(config.get("window", 120)), int(config.get("val_stride", 240))
+    out = {}
+    for name, captured in takes.items():
+        parts = {k: [] for k in ("features", "pose", "trans", "betas", "rest_joints")}
+        for tracks, truth, first in captured:
+            feats = features(masked_sites(tracks, layout.names), layout)
+            rest = body.rest_joints(truth.betas)[0]
+            for s in range(first, truth.num_frames - window + 1, stride):
+                for key, value in (("features", feats[s:s + window]), ("pose", truth.poses[s:s + window]),
+                                   ("trans", truth.trans[s:s + window]), ("betas", truth.betas),
+                                   ("rest_joints", rest)):
+                    parts[key].append(np.asarray(value, dtype=np.float32))
+        stacked = {k: np.stack(v) for k, v in parts.items()}
+        out[name] = [train.to_torch({k: v[i:i + batch] for k, v in stacked.items()})
+                     for i in range(0, len(stacked["pose"]), batch)]
+    return out
+
+
+def score_realistic(run_dir: str, config: dict, takes: dict, body) -> dict:
+    """:func:`score` of the run's last model on :func:`realistic_batches`."""
+    from .export import load_checkpoint
+
+    model, _ = load_checkpoint(os.path.join(train.ROOT, run_dir, "last.pt"))
+    val = train.validate(model, SmplLoss(**config.get("loss", {})), realistic_batches(config, takes, body))
+    return score(val, train.val_layouts(config))
+
+
+def load_results(out: str) -> dict:
+    """{row: {"sSEED": result}} of every result file under ``out/results``."""
+    folder, results = os.path.join(out, "results"), {}
+    for name in sorted(os.listdir(folder)) if os.path.isdir(folder) else []:
+        row, _, key = name[:-len(".json")].rpartition("-")
+        with open(os.path.join(folder, name), encoding="utf-8") as fh:
+            results.setdefault(row, {})[key] = json.load(fh)
+    return results
 
 
 def summarize(results: dict, table_of: dict) -> str:
-    """Markdown tables: per row and layout, mean ± half-range over seeds of MPJPE and angle."""
+    """Markdown tables: per row, layout and protocol, mean ± half-range over seeds of MPJPE and
+    angle, and each run's steps and minutes."""
     lines = []
     for table in ("table3", "table2", "layouts", "changes"):
-        names = [r for r in results if table_of.get(r) == table]
+        names = [r for r in table_of if table_of[r] == table and r in results]
         if not names:
             continue
-        lines += [f"## {table}", "", "| row | layout | seeds | window MPJPE mm | angle deg | steps |",
-                  "|---|---|---|---|---|---|"]
+        lines += [f"## {table}", "", "| row | layout | seeds | realistic MPJPE mm | realistic angle deg | "
+                  "clean MPJPE mm | clean angle deg | steps | minutes |", "|---|---|---|---|---|---|---|---|---|"]
         for r in names:
-            runs = list(results[r].values())
+            runs = [results[r][k] for k in sorted(results[r])]
             for layout in runs[0]["score"]:
-                def cell(key):
-                    v = [x["score"][layout].get(key) for x in runs if key in x["score"].get(layout, {})]
+                def cell(protocol, key):
+                    v = [x[protocol][layout][key] for x in runs
+                         if key in x.get(protocol, {}).get(layout, {})]
                     return f"{np.mean(v):.1f} ± {(max(v) - min(v)) / 2:.1f}" if v else "-"
                 steps = "/".join(str(x["steps"]) for x in runs)
-                lines.append(f"| {r} | {layout} | {len(runs)} | {cell('mpjpe_mm')} | {cell('angle_deg')} | {steps} |")
+                minutes = "/".join(f"{x['minutes']:.1f}" for x in runs)
+                lines.append(f"| {r} | {layout} | {len(runs)} | {cell('realistic', 'mpjpe_mm')} | "
+                             f"{cell('realistic', 'angle_deg')} | {cell('score', 'mpjpe_mm')} | "
+                             f"{cell('score', 'angle_deg')} | {steps} | {minutes} |")
         lines.append("")
     return "\n".join(lines)
 
@@ -126,37 +204,49 @@ def main(argv=None) -> int:
     if args.val_stride:
         base["val_stride"] = args.val_stride
     table = rows(base)
+    table_of = {r: table[r][0] for r in table}
     chosen = args.rows or list(table)
     unknown = [r for r in chosen if r not in table]
     if unknown:
         raise SystemExit(f"paper_tables: unknown rows {unknown}; choose from {list(table)}")
-    os.makedirs(args.out, exist_ok=True)
-    path = os.path.join(args.out, "results.json")
-    results = json.load(open(path, encoding="utf-8")) if os.path.exists(path) else {}
     from rbm_addon.body import load_body
 
-    corpus = train.load_corpus(base, load_body("open"))
+    body = load_body("open")
+    os.makedirs(os.path.join(args.out, "results"), exist_ok=True)
+    corpus = train.load_corpus(base, body)
+    first_of, takes = {}, {}  # config -> the first row with it; layout -> realistic validation takes
+    for name, (_, config) in table.items():
+        first_of.setdefault(json.dumps(config, sort_keys=True), name)
     for name in chosen:
         kind, config = table[name]
+        run_name = first_of[json.dumps(config, sort_keys=True)]
         for seed in args.seeds:
             key = f"s{seed}"
-            if key in results.get(name, {}):
+            path = os.path.join(args.out, "results", f"{name}-{key}.json")
+            done = load_results(args.out)
+            if key in done.get(name, {}):
+                continue
+            if run_name != name and key in done.get(run_name, {}):
+                write_json(path, dict(done[run_name][key], table=kind, same_run_as=run_name))
                 continue
             cfg = dict(config, seed=seed, data_seed=int(base.get("seed", 0)),
-                       name=f"{name}-{key}", run_dir=os.path.join(args.out, "runs", f"{name}-{key}"))
+                       name=f"{run_name}-{key}", run_dir=os.path.join(args.out, "runs", f"{run_name}-{key}"))
             data = train.prepare_data(cfg, print, corpus)
             t0 = time.time()
             state = train.run(cfg, budget_minutes=args.budget_minutes, threads=args.threads,
                               max_steps=args.max_steps, data=data, device=args.device)
-            results.setdefault(name, {})[key] = {
-                "table": kind, "score": score(state, cfg), "steps": state["step"],
-                "minutes": round(state["elapsed_s"] / 60, 2), "wall_minutes": round((time.time() - t0) / 60, 2),
-                "budget_minutes": args.budget_minutes, "threads": args.threads, "device": args.device}
-            with open(path, "w", encoding="utf-8") as fh:
-                json.dump(results, fh, indent=1)
-            with open(os.path.join(args.out, "tables.md"), "w", encoding="utf-8") as fh:
-                fh.write(summarize(results, {r: table[r][0] for r in table}))
-    print(summarize(results, {r: table[r][0] for r in table}))
+            layouts = train.val_layouts(cfg)
+            for layout in layouts:
+                if layout not in takes:
+                    takes[layout] = realistic_takes(corpus[1], body, layout)
+            realistic = score_realistic(cfg["run_dir"], cfg, {n: takes[n] for n in layouts}, body)
+            write_json(path, {
+                "table": kind, "score": score(state["history"][-1], layouts), "realistic": realistic,
+                "steps": state["step"], "minutes": round(state["elapsed_s"] / 60, 2),
+                "wall_minutes": round((time.time() - t0) / 60, 2), "budget_minutes": args.budget_minutes,
+                "max_steps": args.max_steps, "threads": args.threads, "device": args.device})
+            write_text(os.path.join(args.out, "tables.md"), summarize(load_results(args.out), table_of))
+    print(summarize(load_results(args.out), table_of))
     return 0
 
 

@@ -222,3 +222,41 @@ def test_layout_from_a_preset_or_a_json_file(tmp_path):
     assert load_layout("rbm-all").names == preset("rbm-all").names
     with pytest.raises(RbmInputError, match="no such layout file"):
         load_layout(str(tmp_path / "missing.json"))
+
+
+def sample_take_motion(frames=60):
+    """``frames`` of real motion (after the T-pose) from the committed sample take's truth."""
+    truth = np.load(os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(__file__))),
+                                 "examples", "sample_take_truth.npz"))
+    first = int(truth["tpose_frames"] + truth["blend_frames"])
+    cut = slice(first, first + frames)
+    return SmplMotion(truth["betas"], truth["poses"][cut], truth["trans"][cut], float(truth["mocap_framerate"]))
+
+
+def test_refining_from_the_truth_stays_near_it_on_clean_plates_and_follows_soft_tissue_away(body):
+    items = [("a", sample_take_motion())]  # real motion: the priors and joint limits accept it
+    layout = preset("rbm-all")
+    solve = lambda tracks, truth: evaluate.refine_from_truth(tracks, truth, layout, body)  # noqa: E731
+    clean, _ = evaluate.evaluate_motions(items, solve, body, layout, capture.CLEAN, from_truth=True)
+    # exact plates: only the priors' pull on the joints no plate rides on moves it (2.1 mm, 1.7 deg)
+    assert clean["mpjpe_mm"] < 3.0 and clean["mpjae_body_deg"] < 2.5
+    # soft tissue alone moves the plates off the bones and the fit with them (7.2 mm, 4.7 deg)
+    tissue, _ = evaluate.evaluate_motions(items, solve, body, layout, capture.REALISTIC.only("soft_tissue"),
+                                          from_truth=True)
+    assert tissue["mpjpe_mm"] > 5.0 and tissue["mpjae_body_deg"] > 3.5
+
+
+def test_the_command_line_captures_with_the_named_effects(body, monkeypatch, capsys, tmp_path):
+    items = [("x/a.bvh", motion(40, 1))]
+    monkeypatch.setattr(evaluate, "load_motions", lambda folder, body=None, split="all": items)
+    from tools.stub_model import per_frame_model
+
+    model = per_frame_model(str(tmp_path / "m.onnx"), window=40, stride=20)
+    assert evaluate.main(["--model", model, "--effects", "offsets,marker_noise", "--from-truth", "--json"]) == 0
+    import json
+
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["capture"] == "offsets,marker_noise" and summary["from_truth"] is True
+    assert 0 < summary["mpjpe_mm"] < 20
+    assert evaluate.main(["--model", model, "--effects", "wind"]) == 2
+    assert "unknown capture effects ['wind']" in capsys.readouterr().err
