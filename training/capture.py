@@ -233,6 +233,14 @@ def band_limited_noise(rng, frames: int, channels: int, fps: float, cutoff_hz: f
     return noise * (n / math.sqrt(1.0 + 4.0 * keep))
 
 
+def wobble(quaternions, positions, rms, noise):
+    """Plates [..., N] moved on their segments by ``noise`` [..., N, 6] of unit variance: R <- R exp(δr),
+    p <- p + R δp, with δr, δp of per-axis rms / sqrt 3 of ``rms`` [N, 2] (degrees, metres)."""
+    d_rot = noise[..., :3] * np.radians(rms[:, 0])[:, None] / math.sqrt(3.0)
+    d_pos = noise[..., 3:] * rms[:, 1][:, None] / math.sqrt(3.0)
+    return quat_multiply(quaternions, axis_angle_to_quat(d_rot)), positions + quat_rotate(quaternions, d_pos)
+
+
 def soft_tissue(plates: RigidBodyTracks, layout, body, truth: SmplMotion, rng, effects: Effects):
     """Plates moved on their segments (module docstring): R <- R exp(δr), p <- p + R δp with δr, δp
     band-limited noise (per axis rms / sqrt 3 of :data:`SOFT_TISSUE_RMS`), then a turn about the
@@ -240,10 +248,7 @@ def soft_tissue(plates: RigidBodyTracks, layout, body, truth: SmplMotion, rng, e
     t, n = plates.num_frames, len(layout)
     rms = np.array([SOFT_TISSUE_RMS[name] for name in layout.names]) * effects.soft_tissue_gain
     noise = band_limited_noise(rng, t, 6 * n, plates.fps, effects.soft_tissue_cutoff_hz).reshape(t, n, 6)
-    d_rot = noise[..., :3] * np.radians(rms[:, 0])[None, :, None] / math.sqrt(3.0)
-    d_pos = noise[..., 3:] * rms[:, 1][None, :, None] / math.sqrt(3.0)
-    quat = quat_multiply(plates.quaternions, axis_angle_to_quat(d_rot))
-    pos = plates.positions + quat_rotate(plates.quaternions, d_pos)
+    quat, pos = wobble(plates.quaternions, plates.positions, rms, noise)
     sel = [i for i, site in enumerate(layout.sites) if joint_below(site.segment) is not None]
     if effects.flexion_fraction and sel:
         segment = [JOINT_NAMES.index(layout.sites[i].segment) for i in sel]

@@ -15,7 +15,8 @@ Two stages, both deterministic given the seed:
    them), with a random heading about the vertical (Y) axis, measurement noise on positions and
    rotations, a layout drawn per window (``layouts``: the sites outside it are masked), RBM
    dropout (random occluded intervals of ``dropout_min_s``..``dropout_max_s``, ``tracks.valid``
-   False), then ``rbm_addon.features.normalize``: the very features the solver computes, masked
+   False), soft-tissue wobble (``soft_tissue``: the capture simulator's band-limited plate motion on
+   its segment, ``training.capture.wobble``, at that gain; its flexion drag is left out), then ``rbm_addon.features.normalize``: the very features the solver computes, masked
    sites zeroed exactly as for a take that lacks them.
 """
 from __future__ import annotations
@@ -63,6 +64,7 @@ class Augment:
     layouts: dict = field(default_factory=dict)  # preset name -> weight; {} = always the full layout
     hold: float = 0.0           # chance per window of standing still from a random frame on
     tpose_s: float = 0.0        # T-pose held before the motion (even copies; 0 = none)
+    soft_tissue: float = 0.0    # gain on the capture simulator's soft-tissue wobble (0 = none)
 
     def cache_fields(self) -> dict:
         """The settings the synthesised cache depends on (hashed by :func:`cache_key`); the
@@ -284,6 +286,12 @@ class WindowSampler:
             root = quat_multiply(q[:, None], axis_angle_to_quat(pose[:, :, 0]))
             pose[:, :, 0] = quat_to_axis_angle(root)
             trans = np.einsum("bij,bwj->bwi", rot, trans + j0) - j0
+        if augment and aug.soft_tissue > 0:
+            from .capture import REALISTIC, SOFT_TISSUE_RMS, band_limited_noise, wobble
+
+            rms = aug.soft_tissue * np.array([SOFT_TISSUE_RMS[name] for name in self.layout.names])
+            noise = band_limited_noise(rng, w, b * n * 6, FPS, REALISTIC.soft_tissue_cutoff_hz)
+            quat, pos = wobble(quat, pos, rms, noise.reshape(w, b, n, 6).transpose(1, 0, 2, 3))
         valid = np.ones((b, w, n), dtype=bool)
         if sites is not None:
             valid &= np.broadcast_to(np.asarray(sites, dtype=bool), (b, n))[:, None]

@@ -7,7 +7,8 @@ Pose losses take the network's raw pose output and the ground-truth axis-angle [
 Shape and translation use MSE; the total is the weighted sum of Eq. 14, plus two optional terms
 (weights 0 by default): ``joints``, the mean distance (m) between the joints posed by forward
 kinematics from the predicted and the true pose and translation on the true body, and ``velocity``,
-the mean distance (m/s) between their frame-to-frame velocities (against jitter).
+the mean distance (m/s) between their frame-to-frame velocities (against jitter); and
+``beta_spread`` (``w_beta_mean``), the mean square of each frame's β about the window's mean.
 """
 from __future__ import annotations
 
@@ -161,7 +162,8 @@ POSE_REPRESENTATION = {"geodesic": "aa", "mse_aa": "aa", "orth6d": "6d"}
 
 class SmplLoss:
     """Paper Eq. 14: λβ·MSE(β) + λθ·L_θ + λγ·MSE(γ), L_θ named by ``pose`` (see POSE_LOSSES),
-    + λJ·joints + λv·velocity (module docstring; they need the target's ``rest_joints``).
+    + λJ·joints + λv·velocity (module docstring; they need the target's ``rest_joints``)
+    + λβ̄·beta_spread (``w_beta_mean``).
 
     ``__call__(pred, target)`` takes dicts with ``betas`` [B,T,10] (target [B,10] or [B,T,10]),
     ``pose`` (raw network output) / ``pose`` [B,T,24,3] axis-angle, ``trans`` [B,T,3], and
@@ -169,12 +171,13 @@ class SmplLoss:
     unweighted parts.
     """
 
-    def __init__(self, pose="geodesic", w_beta=1.0, w_pose=1.0, w_trans=1.0, w_joints=0.0, w_vel=0.0):
+    def __init__(self, pose="geodesic", w_beta=1.0, w_pose=1.0, w_trans=1.0, w_joints=0.0, w_vel=0.0,
+                 w_beta_mean=0.0):
         if pose not in POSE_LOSSES:
             raise ValueError(f"unknown pose loss {pose!r}; choose one of {sorted(POSE_LOSSES)}")
         self.pose_loss = pose
         self.w_beta, self.w_pose, self.w_trans = float(w_beta), float(w_pose), float(w_trans)
-        self.w_joints, self.w_vel = float(w_joints), float(w_vel)
+        self.w_joints, self.w_vel, self.w_beta_mean = float(w_joints), float(w_vel), float(w_beta_mean)
 
     def __call__(self, pred: dict, target: dict) -> dict:
         betas = target["betas"]
@@ -186,6 +189,9 @@ class SmplLoss:
             "trans": ((pred["trans"] - target["trans"]) ** 2).mean(),
         }
         total = self.w_beta * parts["beta"] + self.w_pose * parts["pose"] + self.w_trans * parts["trans"]
+        if self.w_beta_mean:  # each frame's β pulled to the window's mean (one performer, one shape)
+            parts["beta_spread"] = ((pred["betas"] - pred["betas"].mean(dim=1, keepdim=True)) ** 2).mean()
+            total = total + self.w_beta_mean * parts["beta_spread"]
         if self.w_joints or self.w_vel:
             if "rest_joints" not in target:
                 raise ValueError("joint and velocity losses need the target's rest_joints "

@@ -12,7 +12,8 @@ only in what its name says:
 - ``layouts``: a dedicated model per Table 1 layout (trained on that layout only) and one shared
   model (layout drawn per window, RBM-All twice as often);
 - ``changes``: the training changes of issue 12, each added alone to the base: FK joint loss,
-  FK joint + velocity loss, T-pose prefix + standing still, plate gaps of 0.1-2 s.
+  FK joint + velocity loss, T-pose prefix + standing still, plate gaps of 0.1-2 s, β pulled to
+  the window's mean, the capture simulator's soft-tissue wobble as augmentation.
 
 A row whose config is another row's (``transformer`` is ``norm+geo``) reuses that row's runs.
 Each run's last model is scored per layout it serves on the validation performers, network alone:
@@ -91,6 +92,8 @@ def rows(base: dict) -> dict:
         "+tpose+hold": ("changes", variant(augment__tpose_s=1.0, augment__hold=0.1)),
         "+gaps0.1-2s": ("changes", variant(augment__dropout=0.05, augment__dropout_min_s=0.1,
                                            augment__dropout_max_s=2.0)),
+        "+beta-mean": ("changes", variant(loss__w_beta_mean=1.0)),
+        "+soft-tissue": ("changes", variant(augment__soft_tissue=1.0)),
     }
     for name in PRESET_NAMES:
         out[f"only-{name}"] = ("layouts", variant(augment__layouts={name: 1}, val_layouts=[name]))

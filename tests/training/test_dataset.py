@@ -133,3 +133,29 @@ def test_split_by_performer(monkeypatch):
     assert not any(motion.performer_of(p) in test for p in loaded)  # test motion is not even read
     assert [motion.split_of(motion.performer_of(f)) for f in files] == [
         "val", "train", "test", "val", "train", "test"]
+
+
+def test_soft_tissue_augmentation_wobbles_plates_slowly_at_the_simulators_rms(body, tmp_path):
+    from rbm_addon.rotations import geodesic_angle
+    from training.capture import SOFT_TISSUE_RMS
+
+    layout = preset("rbm-all")
+    aug = Augment(copies=1, offset_rot_deg=0.0, offset_trans_m=0.0, pos_noise_m=0.0, rot_noise_deg=0.0,
+                  dropout=0.0, heading=False, soft_tissue=1.0)
+    folder = build_cache([MotionItem("a", "p", toy(150, 1))], body, layout, aug, 3, str(tmp_path),
+                         progress=lambda m: None)
+    sampler = WindowSampler(folder, layout, aug)
+    n = len(layout)
+    sampler.features = lambda tracks, lay: np.concatenate(  # the plates themselves, not features
+        [tracks.quaternions.reshape(tracks.num_frames, -1), tracks.positions.reshape(tracks.num_frames, -1)], axis=1)
+    seq, start, rng = np.zeros(200, dtype=np.int64), np.full(200, 10), np.random.default_rng(1)
+    moved, rigid = (sampler.windows(seq, start, rng, augment=a)["features"].astype(np.float64) for a in (True, False))
+    quat = lambda f: f[..., :4 * n].reshape(*f.shape[:2], n, 4)  # noqa: E731
+    angle = np.degrees(geodesic_angle(quat(moved) / np.linalg.norm(quat(moved), axis=-1, keepdims=True),
+                                      quat(rigid) / np.linalg.norm(quat(rigid), axis=-1, keepdims=True)))
+    shift = np.linalg.norm((moved - rigid)[..., 4 * n:].reshape(*moved.shape[:2], n, 3), axis=-1)
+    want = np.array([SOFT_TISSUE_RMS[name] for name in layout.names])
+    np.testing.assert_allclose(np.sqrt((angle ** 2).mean(axis=(0, 1))), want[:, 0], rtol=0.3)
+    np.testing.assert_allclose(np.sqrt((shift ** 2).mean(axis=(0, 1))), want[:, 1], rtol=0.3)
+    # below 1 Hz: from one frame (1/60 s) to the next the wobble moves a small part of its size
+    assert np.abs(np.diff(angle, axis=1)).mean() < 0.1 * angle.mean()

@@ -77,6 +77,12 @@ def test_baselines_and_weighted_total():
     parts = loss(pred, target)
     assert float(parts["beta"]) == 1.0 and float(parts["trans"]) == 4.0
     assert float(parts["total"]) == pytest.approx(2.0 + 0.0 + 20.0, abs=1e-9)
+    # β pulled to the window's mean: frames at 0, 0, 2, 2 (mean 1) spread by 1 about it
+    spread = L.SmplLoss("geodesic", w_beta=2.0, w_pose=3.0, w_trans=5.0, w_beta_mean=7.0)
+    pred["betas"] = torch.tensor([0.0, 0.0, 2.0, 2.0])[None, :, None].expand(1, 4, 10)
+    parts = spread(pred, target)
+    assert float(parts["beta_spread"]) == 1.0 and float(parts["beta"]) == 2.0
+    assert float(parts["total"]) == pytest.approx(2.0 * 2.0 + 20.0 + 7.0, abs=1e-9)
     with pytest.raises(ValueError):
         L.SmplLoss("l1")
 
