@@ -124,7 +124,9 @@ def summarize(rows) -> dict:
     """Frame-weighted means over takes: mpjpe_mm, pa_mpjpe_mm, mpjpe_root_rel_mm, mpjae_deg,
     mpjae_body_deg, mpjae_global_deg, mpjve_mm_s, jitter, jitter_truth (= gt_jitter, kept under
     its old name too), foot_skate_mm, foot_skate_truth_mm, tpose_mpjpe_mm (None without T-pose
-    frames), frames, sequences, per_joint (24 rows: joint, mpjpe_mm, mpjae_deg, mpjae_global_deg)."""
+    frames), frames, sequences, worst_take_mpjpe_mm and worst_take (the take of the highest mean
+    MPJPE; its row's ``name``, None without), per_joint (24 rows: joint, mpjpe_mm, mpjae_deg,
+    mpjae_global_deg)."""
     total = lambda key: sum(r[key] for r in rows)  # noqa: E731
     f = max(total("frames"), 1)
     n_jit, n_vel, n_skate, n_tpose = (max(total(k), 1) for k in
@@ -134,6 +136,8 @@ def summarize(rows) -> dict:
         pos, local, world = (total(k) / f for k in ("joint_mpjpe_sum", "joint_mpjae_sum", "joint_global_sum"))
         joint_rows = [{"joint": name, "mpjpe_mm": 1000.0 * float(pos[j]), "mpjae_deg": float(local[j]),
                        "mpjae_global_deg": float(world[j])} for j, name in enumerate(JOINT_NAMES)]
+    scored = [r for r in rows if r["frames"]]
+    worst = max(scored, key=lambda r: r["mpjpe_sum"] / r["frames"]) if scored else None
     return {
         "mpjpe_mm": 1000.0 * total("mpjpe_sum") / f,
         "pa_mpjpe_mm": 1000.0 * total("pa_mpjpe_sum") / f,
@@ -150,5 +154,7 @@ def summarize(rows) -> dict:
         "tpose_mpjpe_mm": 1000.0 * total("tpose_mpjpe_sum") / n_tpose if total("tpose_frames") else None,
         "frames": int(total("frames")),
         "sequences": len(rows),
+        "worst_take_mpjpe_mm": 1000.0 * worst["mpjpe_sum"] / worst["frames"] if worst else None,
+        "worst_take": worst.get("name") if worst else None,
         "per_joint": joint_rows,
     }

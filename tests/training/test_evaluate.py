@@ -38,6 +38,12 @@ def test_hand_computed_errors(body):
     shifted = SmplMotion(true.betas, true.poses, true.trans + [0.1, 0, 0], 60.0)
     s = metrics.summarize([metrics.sequence_errors(body, shifted, true)])
     assert s["mpjpe_mm"] == pytest.approx(100.0) and s["pa_mpjpe_mm"] < 1e-6
+    # the worst take: 100 mm on 30 frames beats 0 mm on 40 (frame-weighted mean 42.9 mm)
+    rows = [dict(metrics.sequence_errors(body, shifted, true), name="shifted"),
+            dict(metrics.sequence_errors(body, motion(40), motion(40)), name="exact")]
+    s2 = metrics.summarize(rows)
+    assert s2["worst_take"] == "shifted" and s2["worst_take_mpjpe_mm"] == pytest.approx(100.0)
+    assert s2["mpjpe_mm"] == pytest.approx(100.0 * 30 / 70)
     assert s["mpjae_deg"] == pytest.approx(0.0, abs=1e-9)
     # one joint (a wrist: moves only the hands) turned by 24 more degrees about x: MPJAE = 1 deg
     poses = true.poses.copy()

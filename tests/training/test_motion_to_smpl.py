@@ -14,7 +14,9 @@ from training.motion.to_smpl import TARGET_FPS, mapped_source_joints, smpl_joint
 
 # Bones whose both ends the skeletons define alike: they follow the source's directions exactly.
 LIMBS = [(f"{s}_{a}", f"{s}_{b}") for s in ("left", "right") for a, b in (
-    ("knee", "ankle"), ("ankle", "foot"), ("shoulder", "elbow"), ("elbow", "wrist"))]
+    ("knee", "ankle"), ("shoulder", "elbow"), ("elbow", "wrist"))]
+# Feet (ankle to toe joint): levelled once per take where they stand flat (to_smpl.level_feet).
+FEET = [(f"{s}_ankle", f"{s}_foot") for s in ("left", "right")]
 # Thighs, aimed from SMPL's own hip at the source's knee (to_smpl.AIMED): near the source's.
 AIMED = [(f"{s}_hip", f"{s}_knee") for s in ("left", "right")]
 FILES = ("motion/cmu_bvh_mb/02/02_01.bvh.gz", "motion/hdm05_amc/bd/HDM_bd_kickLFront1Reps_001_120.amc.gz",
@@ -43,6 +45,9 @@ def test_limb_directions_follow_the_source(shared_data, body, rel):
     assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 2.0
     cos = np.sum(_directions(source, AIMED) * _directions(smpl, AIMED), -1)
     assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 8.0  # 2.8-4.9 deg on these files
+    # a levelled foot keeps one angle to the source's foot all take long (a turn in the foot's frame)
+    feet = np.degrees(np.arccos(np.clip(np.sum(_directions(source, FEET) * _directions(smpl, FEET), -1), -1, 1)))
+    assert np.ptp(feet, axis=0).max() < 1e-4 and feet.max() < 30.0
     # The hip-joint centre is the source's, scaled by the leg-length ratio.
     mid = lambda p: 0.5 * (p[:, 1] + p[:, 2])  # noqa: E731
     np.testing.assert_allclose(mid(smpl), motion.metadata["translation_scale"] * mid(source), atol=1e-9)
@@ -207,3 +212,32 @@ def test_joints_defined_differently_are_aligned_by_the_joints_defined_alike(body
     expected = np.degrees(np.arctan2(smpl["left_hip"][0] - pts["left_knee"][0],
                                      smpl["left_hip"][1] - smpl["left_knee"][1]))
     assert abs(expected - 9.6) < 0.2 and abs(inward - expected) < 1e-6
+
+
+def test_feet_are_levelled_where_they_stand_flat(body):
+    """Hand-computed case: SMPL's T-pose held still, the left foot tipped 10 deg down and the left
+    toe 20 deg up (global rotations, as a dialect's reference pose would leave them), the right
+    side as it is. Standing still, every frame is flat on the floor: the left foot and toe go back
+    to SMPL's pitch (exactly: one turn about their own lateral axis), the right side, already
+    there, is turned by 0.
+    Moving at walking speed, no frame is: nothing changes."""
+    import training.motion.to_smpl as rt
+
+    smpl, t = rt.smpl_points(body), 90
+    down = axis_angle_to_matrix(np.array([np.radians(10), 0, 0]))
+    up = axis_angle_to_matrix(np.array([np.radians(-20), 0, 0]))
+    posed = np.broadcast_to(np.eye(3), (t, 24, 3, 3)).copy()
+    posed[:, JOINT_NAMES.index("left_ankle")] = down
+    posed[:, JOINT_NAMES.index("left_foot")] = up
+    still = np.zeros((t, 3))
+    glob = posed.copy()
+    assert rt.level_feet(glob, still, smpl, 60.0) == ["left_ankle", "left_foot", "right_ankle", "right_foot"]
+    np.testing.assert_allclose(glob, np.broadcast_to(np.eye(3), glob.shape), atol=1e-8)
+    walking = np.arange(t)[:, None] / 60.0 * np.array([0, 0, 1.4])  # 1.4 m/s
+    glob = posed.copy()
+    assert rt.level_feet(glob, walking, smpl, 60.0) == []
+    np.testing.assert_array_equal(glob, posed)
+    # flat for 0.4 s only (then lifted 10 cm): too little to level
+    lifted = np.where(np.arange(t)[:, None] < 24, 0.0, [0, 0.1, 0])
+    glob = posed.copy()
+    assert rt.level_feet(glob, lifted, smpl, 60.0, frames=t) == []
