@@ -79,6 +79,11 @@ def evaluate_models(models, splits=("val",), protocols=("clean", "realistic"), g
                     results=None, save=None) -> dict:
     """{model basename: {"split/protocol": {"layouts": {layout: summary}, "gap": plate_gap_cost}}};
     entries already in ``results`` are kept and skipped; ``save(results)`` after each new one."""
+    names = [os.path.basename(m) for m in models]
+    shared = sorted({n for n in names if names.count(n) > 1})
+    if shared:
+        raise SystemExit(f"layout_eval: the models {[m for m in models if os.path.basename(m) in shared]} "
+                         f"share a file name, which keys the results: copy one under another name")
     body = load_body("open")
     out = {} if results is None else results
     for split in splits:

@@ -1,10 +1,12 @@
 """training.layout_eval: every layout scored through the solver, and the one-plate gap cost."""
 import numpy as np
+import pytest
 
 from rbm_addon.body import load_body
 from rbm_addon.layout import PRESET_NAMES
 from tools.stub_model import per_frame_model
 from training.capture import CLEAN
+from training import layout_eval
 from training.layout_eval import layout_rows, plate_gap_cost
 
 from tests.training.test_dataset import toy
@@ -24,3 +26,10 @@ def test_layouts_and_gap_cost_with_a_stand_in_model(tmp_path):
     assert len(gap["per_plate_mm"]) == 14
     assert any(abs(v) > 0 for v in gap["per_plate_mm"].values())
     assert gap["max_mm"] == max(gap["per_plate_mm"].values())
+
+
+def test_two_models_of_one_file_name_are_refused(tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    with pytest.raises(SystemExit, match="share a file name"):
+        layout_eval.evaluate_models([str(tmp_path / "a" / "m.onnx"), str(tmp_path / "b" / "m.onnx")])
