@@ -16,8 +16,9 @@ Two stages, both deterministic given the seed:
    rotations, a layout drawn per window (``layouts``: the sites outside it are masked), RBM
    dropout (random occluded intervals of ``dropout_min_s``..``dropout_max_s``, ``tracks.valid``
    False), soft-tissue wobble (``soft_tissue``: the capture simulator's band-limited plate motion on
-   its segment, ``training.capture.wobble``, at that gain; its flexion drag is left out), then ``rbm_addon.features.normalize``: the very features the solver computes, masked
-   sites zeroed exactly as for a take that lacks them.
+   its segment, ``training.capture.wobble``, at that gain; its flexion drag is left out), then
+   ``rbm_addon.features.normalize``: the very features the solver computes, masked sites zeroed
+   exactly as for a take that lacks them.
 """
 from __future__ import annotations
 

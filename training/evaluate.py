@@ -8,13 +8,14 @@ Every motion file of the chosen performers under ``--motion`` (default ``../shar
 pick a checkpoint; ``val``: the validation performers; ``all``: every file) is one take, once per
 trial (a trial stored in several dialects is taken from the first folder in sorted order). Each take goes
 through the capture simulator ``training.capture`` (``--capture realistic``, the default: every
-effect; ``clean``: virtual plates on the model itself; ``--effects``: exactly the named effects) with the RBMs of ``--layout`` (default: the
-model's; plates outside the layout are absent, masked), seeded by ``[--seed, take index]``; it is
+effect; ``clean``: virtual plates on the model itself; ``--effects``: exactly the named
+effects) with the RBMs of ``--layout`` (default: the model's; plates outside the layout are absent, masked), seeded by ``[--seed, take index]``; it is
 calibrated on its T-pose as a user does (``capture.solver_input``) and solved by
 :func:`solve_take` (``rbm_addon.solver.solve``). The metrics are those of :mod:`training.metrics`
 (docs/evaluation.md), over the take's own frames; the prepended T-pose is scored apart
 (``tpose_mpjpe_mm``). ``--from-truth`` refines from the truth instead of the network's motion
-(:func:`refine_from_truth`: the floor the plates' own errors leave). ``--json`` prints the totals as one JSON object on the last stdout line;
+(:func:`refine_from_truth`: the floor the plates' own errors leave). ``--json`` prints the
+totals as one JSON object on the last stdout line;
 ``--report DIR`` writes ``report.md`` and plots (docs/evaluation.md).
 """
 from __future__ import annotations

@@ -4,10 +4,10 @@ Pose losses take the network's raw pose output and the ground-truth axis-angle [
 - ``geodesic``: the paper's proxy 4(1 - <q1,q2>^2) (Eq. 13) on quaternions built from axis-angle;
 - ``mse_aa``: MSE on the axis-angle vectors (the paper's baseline);
 - ``orth6d``: MSE on the 6D representation (Zhou et al. 2019; the network then predicts 6D).
-Shape and translation use MSE; the total is the weighted sum of Eq. 14, plus two optional terms
+Shape and translation use MSE; the total is the weighted sum of Eq. 14, plus three optional terms
 (weights 0 by default): ``joints``, the mean distance (m) between the joints posed by forward
 kinematics from the predicted and the true pose and translation on the true body, and ``velocity``,
-the mean distance (m/s) between their frame-to-frame velocities (against jitter); and
+the mean distance (m/s) between their frame-to-frame velocities (against jitter), and
 ``beta_spread`` (``w_beta_mean``), the mean square of each frame's β about the window's mean.
 """
 from __future__ import annotations

@@ -13,8 +13,9 @@ the torso turns as one so that its hip-centre-to-shoulder-centre line lies along
 (:func:`torso_alignment`), and the collars and thighs, which start at a joint the source places
 elsewhere, are aimed frame by frame at the source's upper-arm head and knee (:func:`aim_bones`).
 Thigh/upper-arm and shin/forearm twists are then set from the take's own knee and elbow hinge
-axes (:func:`fix_hinge_twist`), and each foot and toe turned once so that they lie as in SMPL's T-pose where the foot stands
-flat on the floor (:func:`level_feet`). Local rotations are G_parent^T G_child. Root translation puts
+axes (:func:`fix_hinge_twist`), and each foot and toe turned once so that they lie as in SMPL's
+T-pose where the foot stands flat on the floor (:func:`level_feet`). Local rotations are
+G_parent^T G_child. Root translation puts
 SMPL's hip-joint centre on the source's, scaled by leg length (SMPL / source). The result is
 resampled to 60 Hz (slerp).
 """
@@ -60,8 +61,9 @@ HINGES = (("left_hip", "left_knee", "left_ankle", (1.0, 0, 0)),
 _MIN_FLEXION = 0.05
 # A zero pose whose bones stray further than this from the T-pose is not used as the rest pose.
 _MAX_ZERO_POSE_DEVIATION = np.deg2rad(100.0)
-# A foot stands flat on the floor (:func:`level_feet`): its ankle and toe joints within this height of their lowest
-# (5th percentile) and below this speed; a take needs this much of it to have its feet levelled.
+# A foot stands flat on the floor (:func:`level_feet`): its ankle and toe joints within this
+# height of their lowest (5th percentile) and below this speed; a take needs this much of it to
+# have its feet levelled.
 _CONTACT_HEIGHT_M = 0.02
 _CONTACT_SPEED_M_S = 0.15
 _MIN_CONTACT_S = 0.5
@@ -273,7 +275,8 @@ def level_feet(glob, trans, smpl, fps: float, frames=None) -> list:
     ``_CONTACT_SPEED_M_S``, among the first ``frames`` rows) the foot (ankle to toe joint) and the
     toe lie at the pitch they have in SMPL's T-pose, on median. The rest alignment leaves them
     as each dialect's reference pose holds them (the toes' median flexion over the training
-    files: ACCAD −9°, CMU ASF +4°, CMU MotionBuilder +10/+24°, HDM05 −14°; docs/motion_corpus.md),
+    files, left / right: ACCAD −9 / −11°, CMU ASF +8 / +13°, CMU MotionBuilder +6 / +14°, HDM05
+    −14 / −16°; docs/motion_corpus.md),
     a convention no plate can see, whereas a foot standing flat is flat in every dialect. Takes
     with less than ``_MIN_CONTACT_S`` of such frames keep theirs. Returns the levelled joints."""
     take = slice(None, frames)
@@ -290,7 +293,7 @@ def level_feet(glob, trans, smpl, fps: float, frames=None) -> list:
         for joint, child in ((f"{side}_ankle", f"{side}_foot"), (f"{side}_foot", f"{side}_foot_end")):
             j, bone = JOINT_NAMES.index(joint), _unit(smpl[child] - smpl[joint])
             rest = np.arctan2(bone[1], np.linalg.norm(bone[[0, 2]]))
-            for _ in range(3):  # the bone is not quite normal to the axis: a turn of a changes the pitch by about a
+            for _ in range(3):  # the bone is not quite normal to the axis: a turn changes the pitch by about as much
                 tip = glob[take][flat, j] @ bone
                 pitch = np.arctan2(tip[:, 1], np.linalg.norm(tip[:, [0, 2]], axis=-1))  # > 0: tip up
                 glob[:, j] = glob[:, j] @ _about((1.0, 0, 0), float(np.median(pitch) - rest))  # +x tips +z down
