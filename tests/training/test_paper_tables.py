@@ -1,17 +1,15 @@
 """The paper-tables script's realistic scoring windows and its result tables (no training here)."""
 import json
-import os
 
 import numpy as np
 import pytest
 
 from rbm_addon.body import load_body
 from rbm_addon.layout import preset
-from rbm_addon.tracks import SmplMotion
 from training import paper_tables
 from training.dataset import MotionItem
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(__file__)))
+from tests.training.test_evaluate import sample_take_motion
 
 
 @pytest.fixture(scope="module")
@@ -21,9 +19,7 @@ def body():
 
 @pytest.fixture(scope="module")
 def takes(body):
-    truth = np.load(os.path.join(ROOT, "examples", "sample_take_truth.npz"))
-    first = int(truth["tpose_frames"] + truth["blend_frames"])
-    motion = SmplMotion(truth["betas"], truth["poses"][first:first + 200], truth["trans"][first:first + 200], 60.0)
+    motion = sample_take_motion(200)
     return {"rbm-all": paper_tables.realistic_takes([MotionItem("a", "p", motion)], body, "rbm-all")}
 
 
