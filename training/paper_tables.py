@@ -13,7 +13,10 @@ only in what its name says:
   model (layout drawn per window, RBM-All twice as often);
 - ``changes``: the training changes of issue 12, each added alone to the base: FK joint loss,
   FK joint + velocity loss, T-pose prefix + standing still, plate gaps of 0.1-2 s, β pulled to
-  the window's mean, the capture simulator's soft-tissue wobble as augmentation.
+  the window's mean, the capture simulator's soft-tissue wobble as augmentation;
+- ``tuning``: the base's learning rate (2e-3) halved and doubled, its batch size (32) halved and
+  doubled at the same learning rate; run these with a wall-clock budget and no ``--max-steps``
+  (a batch of 64 costs about twice the time of one of 32) together with ``norm+geo``.
 
 A row whose config is another row's (``transformer`` is ``norm+geo``) reuses that row's runs.
 Each run's last model is scored per layout it serves on the validation performers, network alone:
@@ -94,6 +97,10 @@ def rows(base: dict) -> dict:
                                            augment__dropout_max_s=2.0)),
         "+beta-mean": ("changes", variant(loss__w_beta_mean=1.0)),
         "+soft-tissue": ("changes", variant(augment__soft_tissue=1.0)),
+        "lr1e-3": ("tuning", variant(optim__lr=1e-3)),
+        "lr4e-3": ("tuning", variant(optim__lr=4e-3)),
+        "batch16": ("tuning", variant(optim__batch_size=16)),
+        "batch64": ("tuning", variant(optim__batch_size=64)),
     }
     for name in PRESET_NAMES:
         out[f"only-{name}"] = ("layouts", variant(augment__layouts={name: 1}, val_layouts=[name]))
@@ -169,7 +176,7 @@ def summarize(results: dict, table_of: dict) -> str:
     """Markdown tables: per row, layout and protocol, mean ± half-range over seeds of MPJPE and
     angle, and each run's steps and minutes."""
     lines = []
-    for table in ("table3", "table2", "layouts", "changes"):
+    for table in ("table3", "table2", "layouts", "changes", "tuning"):
         names = [r for r in table_of if table_of[r] == table and r in results]
         if not names:
             continue

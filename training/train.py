@@ -12,7 +12,10 @@ Adam with the paper's schedule (lr × decay at every tenth of the budget; the pa
 weights and input statistics. Validation windows come from the performers in
 ``training.motion.VALIDATION_PERFORMERS`` only, scored for every layout of ``val_layouts``;
 ``training.motion.TEST_PERFORMERS`` are left out of both (``training.motion.split_of``).
-The log's step lines split the wall time into data (sampling + features) and compute.
+The training batches are drawn ahead on a background thread (``training.prefetch``; config
+``prefetch``: batches ahead, default 2, 0 = drawn in the loop), in the very order and from the
+generator of an inline run. The log's step lines split the wall time into data (the wait for
+the next batch: sampling + features when drawn inline) and compute.
 """
 from __future__ import annotations
 
@@ -31,6 +34,7 @@ from rbm_addon.file_io import write_atomic, write_json
 from .dataset import Augment, WindowSampler, build_cache, feature_stats
 from .losses import SmplLoss, axis_angle_to_quat, forward_kinematics, quat_to_matrix
 from .models import build_model, count_flops
+from .prefetch import BatchPrefetcher
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CACHE = os.path.join(ROOT, ".cache")
@@ -252,7 +256,7 @@ def run(config: dict, resume=False, budget_minutes=None, threads=None, max_steps
         if val["total"] < state["best_val"]:
             state["best_val"] = val["total"]
             write_atomic(os.path.join(run_dir, "best.pt"), lambda f: torch.save(payload, f))  # model only: small
-        full = dict(payload, optimizer=_cpu(optimizer.state_dict()), rng=rng.bit_generator.state,
+        full = dict(payload, optimizer=_cpu(optimizer.state_dict()), rng=feed.rng_state,
                     torch_rng=torch.get_rng_state())
         write_atomic(last, lambda f: torch.save(full, f))
         write_json(os.path.join(run_dir, "history.json"), state["history"])
@@ -269,42 +273,46 @@ def run(config: dict, resume=False, budget_minutes=None, threads=None, max_steps
         return val
 
     running, t_last, split = {}, time.time(), [0.0, 0.0]  # split: data, compute of the log window
-    while state["elapsed_s"] < budget and state["step"] < max_steps:
-        progress = max(state["elapsed_s"] / budget, state["step"] / max_steps)
-        for group in optimizer.param_groups:
-            group["lr"] = learning_rate(config, progress)
-        t0 = time.time()
-        batch = to_torch(train_set.sample(batch_size, rng), device)
-        t1 = time.time()
-        parts = train_step(model, loss_fn, optimizer, batch)
-        t2 = time.time()
-        split = [split[0] + t1 - t0, split[1] + t2 - t1]
-        state["data_s"] += t1 - t0
-        state["compute_s"] += t2 - t1
-        state["step"] += 1
-        for k, v in parts.items():
-            running[k] = running.get(k, 0.0) + v
-        if state["step"] % val_every == 0:
+    feed = BatchPrefetcher(train_set, batch_size, rng, depth=int(config.get("prefetch", 2)))
+    try:
+        while state["elapsed_s"] < budget and state["step"] < max_steps:
+            progress = max(state["elapsed_s"] / budget, state["step"] / max_steps)
+            for group in optimizer.param_groups:
+                group["lr"] = learning_rate(config, progress)
+            t0 = time.time()
+            batch = to_torch(feed.next(), device)
+            t1 = time.time()
+            parts = train_step(model, loss_fn, optimizer, batch)
+            t2 = time.time()
+            split = [split[0] + t1 - t0, split[1] + t2 - t1]
+            state["data_s"] += t1 - t0
+            state["compute_s"] += t2 - t1
+            state["step"] += 1
+            for k, v in parts.items():
+                running[k] = running.get(k, 0.0) + v
+            if state["step"] % val_every == 0:
+                val = validated()
+                state["elapsed_s"] += time.time() - t_last
+                t_last = time.time()
+                checkpoint(val)
+            now = time.time()
+            state["elapsed_s"] += now - t_last
+            t_last = now
+            if state["step"] % log_every == 0:
+                avg = {k: v / log_every for k, v in running.items()}
+                extra = "".join(f" {k} {avg[k]:.4f}" for k in ("joints", "velocity") if k in avg)
+                _log(run_dir, f"step {state['step']} epoch {state['step'] * batch_size / train_set.epoch_windows:.2f} "
+                     f"loss {avg['total']:.4f} (pose {avg['pose']:.4f} beta {avg['beta']:.3f} "
+                     f"trans {avg['trans']:.5f}{extra}) lr {optimizer.param_groups[0]['lr']:.2e} "
+                     f"{state['elapsed_s'] / 60:.1f}/{budget / 60:.0f} min; ms/step: data "
+                     f"{1000 * split[0] / log_every:.0f}, compute {1000 * split[1] / log_every:.0f}")
+                running, split = {}, [0.0, 0.0]
+        if not state["history"] or state["history"][-1]["step"] != state["step"]:
             val = validated()
             state["elapsed_s"] += time.time() - t_last
-            t_last = time.time()
             checkpoint(val)
-        now = time.time()
-        state["elapsed_s"] += now - t_last
-        t_last = now
-        if state["step"] % log_every == 0:
-            avg = {k: v / log_every for k, v in running.items()}
-            extra = "".join(f" {k} {avg[k]:.4f}" for k in ("joints", "velocity") if k in avg)
-            _log(run_dir, f"step {state['step']} epoch {state['step'] * batch_size / train_set.epoch_windows:.2f} "
-                 f"loss {avg['total']:.4f} (pose {avg['pose']:.4f} beta {avg['beta']:.3f} "
-                 f"trans {avg['trans']:.5f}{extra}) lr {optimizer.param_groups[0]['lr']:.2e} "
-                 f"{state['elapsed_s'] / 60:.1f}/{budget / 60:.0f} min; ms/step: data "
-                 f"{1000 * split[0] / log_every:.0f}, compute {1000 * split[1] / log_every:.0f}")
-            running, split = {}, [0.0, 0.0]
-    if not state["history"] or state["history"][-1]["step"] != state["step"]:
-        val = validated()
-        state["elapsed_s"] += time.time() - t_last
-        checkpoint(val)
+    finally:
+        feed.close()
     _log(run_dir, f"done: {state['step']} steps, {state['elapsed_s'] / 60:.1f} min (data "
          f"{state['data_s'] / 60:.1f}, compute {state['compute_s'] / 60:.1f}, validation "
          f"{state['val_s'] / 60:.1f}), best val loss {state['best_val']:.4f}")
