@@ -26,7 +26,7 @@ every residual but not in the Jacobian.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
@@ -97,6 +97,27 @@ class RefineWeights:
     smooth_hz: float = 12.0
     betas: float = 0.3
     beta_iterations: int = 2
+
+    @classmethod
+    def parse(cls, text: str) -> "RefineWeights":
+        """The defaults with ``text`` ("name=value,name=value", e.g. "smooth_hz=8,anatomy=4")
+        applied; every scalar field may be given (``plate_sigma`` may not)."""
+        kinds = {f.name: type(getattr(cls(), f.name)) for f in fields(cls) if f.name != "plate_sigma"}
+        values = {}
+        for item in filter(None, (part.strip() for part in text.split(","))):
+            name, eq, value = item.partition("=")
+            name = name.strip()
+            if not eq or name not in kinds:
+                raise RbmInputError(f"refine weights {item!r}: give name=value with a name among "
+                                    f"{sorted(kinds)}")
+            try:
+                values[name] = kinds[name](value.strip())
+            except ValueError:
+                raise RbmInputError(f"refine weights {item!r}: {value.strip()!r} is not a "
+                                    f"{kinds[name].__name__}") from None
+        weights = cls(**values)
+        weights.check()
+        return weights
 
     def check(self):
         if self.loss not in ("cauchy", "huber"):

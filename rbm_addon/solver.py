@@ -150,14 +150,16 @@ def shipped_model_for_sites(sites) -> str:
         return DEFAULT_MODEL
 
 
-def solve(tracks, model=None, *, threads=None, refine=True, body=None, progress=None) -> SmplMotion:
+def solve(tracks, model=None, *, threads=None, refine=True, body=None, progress=None,
+          refine_weights=None) -> SmplMotion:
     """SMPL motion for RBM ``tracks`` (virtual-RBM frames, i.e. calibrated) with an ONNX model.
 
     ``model``: path of an ``.onnx`` with its card, or None for the shipped model for the take's
     plates (:func:`shipped_model_for`; a multi-layout model gets the missing plates masked);
     ``threads``: onnxruntime intra-op threads (None: ``default_threads()``); ``refine``: fit the
     network's motion to every valid plate (``rbm_addon.refine``, docs/refine.md) on ``body``
-    (a BodyModel; None = the open body); ``progress(fraction, text)``: after each batch of
+    (a BodyModel; None = the open body) with ``refine_weights`` (a
+    :class:`rbm_addon.refine.RefineWeights`; None = the defaults); ``progress(fraction, text)``: after each batch of
     windows the network ran (the first :data:`NETWORK_SHARE` of the work when refining, all of
     it otherwise), then during refinement. The result has the model's fps; ``metadata`` names
     the model and the source take.
@@ -185,6 +187,7 @@ def solve(tracks, model=None, *, threads=None, refine=True, body=None, progress=
     motion = SmplMotion(betas=betas, poses=poses, trans=trans, fps=fps, metadata=meta)
     if refine:
         from .refine import refine_solution
-        motion = refine_solution(motion, tracks, layout, body, progress=None if progress is None else
+        motion = refine_solution(motion, tracks, layout, body, weights=refine_weights,
+                                 progress=None if progress is None else
                                  lambda f, text: progress(share + (1 - share) * f, text))
     return motion

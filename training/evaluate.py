@@ -1,7 +1,7 @@
 """Evaluate an ONNX regressor the way a capture stresses it:
 ``python -m training.evaluate --model PATH.onnx [--split test|val|all] [--capture realistic|clean]
 [--effects NAMES] [--layout NAME|FILE.json] [--seed N] [--motion DIR] [--no-refine] [--from-truth]
-[--json] [--report DIR]``.
+[--refine-weights NAME=VALUE,...] [--json] [--report DIR]``.
 
 Every motion file of the chosen performers under ``--motion`` (default ``../shared/data/motion``;
 ``--split test``, the default: ``training.motion.TEST_PERFORMERS``, never trained on nor used to
@@ -14,7 +14,8 @@ calibrated on its T-pose as a user does (``capture.solver_input``) and solved by
 :func:`solve_take` (``rbm_addon.solver.solve``). The metrics are those of :mod:`training.metrics`
 (docs/evaluation.md), over the take's own frames; the prepended T-pose is scored apart
 (``tpose_mpjpe_mm``). ``--from-truth`` refines from the truth instead of the network's motion
-(:func:`refine_from_truth`: the floor the plates' own errors leave). ``--json`` prints the
+(:func:`refine_from_truth`: the floor the plates' own errors leave); ``--refine-weights`` changes
+terms of the refinement (``rbm_addon.refine.RefineWeights.parse``). ``--json`` prints the
 totals as one JSON object on the last stdout line;
 ``--report DIR`` writes ``report.md`` and plots (docs/evaluation.md).
 """
@@ -70,19 +71,27 @@ def solve_take(tracks, model, **options):
 
 def solver_options(args) -> dict:
     """Keyword options of :func:`solve_take` from the command line (one onnxruntime thread;
-    refinement as ``--refine/--no-refine`` says, default on as in the product)."""
-    return {"threads": 1, "refine": getattr(args, "refine", True)}
+    refinement as ``--refine/--no-refine`` says, default on as in the product, with
+    ``--refine-weights``)."""
+    return {"threads": 1, "refine": getattr(args, "refine", True),
+            "refine_weights": _weights(getattr(args, "refine_weights", None))}
 
 
-def refine_from_truth(tracks, truth, layout, body):
-    """Refinement started from (and pulled towards) the capture's ``truth`` instead of the
-    network's motion: what the plates' own errors cost with a perfect start, the floor of the
-    refined solve under a protocol (``--from-truth``; docs/refine.md)."""
+def _weights(text):
+    from rbm_addon.refine import RefineWeights
+
+    return RefineWeights.parse(text) if text else None
+
+
+def refine_from_truth(tracks, truth, layout, body, weights=None):
+    """Refinement (with ``weights``, None = the defaults) started from (and pulled towards) the
+    capture's ``truth`` instead of the network's motion: what the plates' own errors cost with a
+    perfect start, the floor of the refined solve under a protocol (``--from-truth``; docs/refine.md)."""
     from rbm_addon.refine import refine_solution
     from rbm_addon.tracks import SmplMotion
 
     start = SmplMotion(truth.betas.copy(), truth.poses.copy(), truth.trans.copy(), truth.fps)
-    return refine_solution(start, tracks, layout, body)
+    return refine_solution(start, tracks, layout, body, weights=weights)
 
 
 def evaluate_motions(motions, solve, body, layout, effects=REALISTIC, seed: int = SEED, sites=None,
@@ -187,6 +196,8 @@ def main(argv=None) -> int:
     ap.add_argument("--from-truth", action="store_true", help="refine from the capture's truth instead of "
                     "the network's motion (the network is not run): the floor that the plates' own "
                     "errors leave under the protocol (docs/refine.md)")
+    ap.add_argument("--refine-weights", metavar="NAME=VALUE,...", help="change terms of the refinement, e.g. "
+                    "smooth_hz=8,anatomy=4 (the scalar fields of rbm_addon.refine.RefineWeights)")
     args = ap.parse_args(argv)
 
     from rbm_addon.body import load_body
@@ -201,7 +212,8 @@ def main(argv=None) -> int:
         loaded = time.perf_counter()
         effects = REALISTIC.only(*args.effects.split(",")) if args.effects else PROTOCOLS[args.capture]
         if args.from_truth:
-            solve = functools.partial(refine_from_truth, layout=model_layout, body=body)
+            solve = functools.partial(refine_from_truth, layout=model_layout, body=body,
+                                      weights=_weights(args.refine_weights))
         else:
             solve = functools.partial(solve_take, model=args.model, **solver_options(args))
         summary, rows = evaluate_motions(motions, solve, body, layout, effects, args.seed,
@@ -210,7 +222,7 @@ def main(argv=None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     summary.update(model=os.path.basename(args.model), capture=args.effects or args.capture,
-                   from_truth=args.from_truth, layout=layout.name,
+                   from_truth=args.from_truth, refine_weights=args.refine_weights, layout=layout.name,
                    split=args.split, seed=args.seed, seconds=round(time.perf_counter() - loaded, 2),
                    load_seconds=round(loaded - start, 2))
     if args.report:

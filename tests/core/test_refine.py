@@ -277,3 +277,15 @@ def test_bad_arguments_are_clear_errors(body):
         refine(SmplMotion(truth.betas, truth.poses[:3], truth.trans[:3], 60.0), tracks, body, LAYOUT)
     with pytest.raises(RbmInputError, match="loss"):
         refine(truth, tracks, body, LAYOUT, weights=RefineWeights(loss="square"))
+
+
+def test_weights_parse_from_text_and_refuse_what_they_cannot_be():
+    w = RefineWeights.parse("smooth_hz=8, anatomy=4,beta_iterations=1,loss=huber")
+    assert (w.smooth_hz, w.anatomy, w.beta_iterations, w.loss) == (8.0, 4.0, 1, "huber")
+    assert isinstance(w.beta_iterations, int) and w.prior_deg == RefineWeights().prior_deg
+    assert RefineWeights.parse("") == RefineWeights()
+    for bad, message in (("smoothhz=8", "smooth_hz"), ("anatomy", "name=value"),
+                         ("anatomy=four", "not a float"), ("plate_sigma=3", "name among"),
+                         ("prior_deg=-1", "positive"), ("loss=square", "cauchy")):
+        with pytest.raises(RbmInputError, match=message):
+            RefineWeights.parse(bad)

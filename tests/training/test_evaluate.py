@@ -264,5 +264,12 @@ def test_the_command_line_captures_with_the_named_effects(body, monkeypatch, cap
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["capture"] == "offsets,marker_noise" and summary["from_truth"] is True
     assert 0 < summary["mpjpe_mm"] < 20
+    assert evaluate.main(["--model", model, "--effects", "offsets,marker_noise", "--from-truth", "--json",
+                          "--refine-weights", "prior_free_deg=0.01,prior_deg=0.01"]) == 0
+    pinned = json.loads(capsys.readouterr().out.strip().splitlines()[-1])  # held at the truth
+    assert pinned["refine_weights"] == "prior_free_deg=0.01,prior_deg=0.01"
+    assert pinned["mpjpe_mm"] < 0.5 * summary["mpjpe_mm"]
+    assert evaluate.main(["--model", model, "--refine-weights", "smooth=1"]) == 2
+    assert "refine weights 'smooth=1'" in capsys.readouterr().err
     assert evaluate.main(["--model", model, "--effects", "wind"]) == 2
     assert "unknown capture effects ['wind']" in capsys.readouterr().err
