@@ -23,6 +23,8 @@ TARGETS = {
               "independent of take length beyond that (issue 15)",
     "retarget": "none set (retarget, smoothing and foot-lock speed are reported, issue 14)",
     "batch": "none set (takes/minute for 1 and 2 workers and the per-take overhead are reported, issue 16)",
+    "train_feed": "data loading that never starves the trainer: the step time split measured (issue 12; "
+                  "no number set)",
     "body": "none set (forward() speed is reported, issue 2)",
     "synthesis": "none set (synthesis speed is reported, issue 3)",
 }

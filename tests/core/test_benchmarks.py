@@ -36,6 +36,20 @@ def test_evaluation_benchmark_runs_on_one_take(shared_data, capsys):
     assert "machine: " in out and "target: " in out and "1 takes" in out and "take frames" in out, out
 
 
+def test_training_feed_benchmark_measures_both_ways(tmp_path):
+    from benchmarks import bench_train_feed
+    from rbm_addon.body import load_body
+    from tests.training.test_multi_layout_training import sampler_for
+
+    sampler = sampler_for(load_body("open"), tmp_path / "c")
+    config = {"name": "f", "model": {"dim": 32, "heads": 4, "ff_dim": 32}, "optim": {"batch_size": 4},
+              "val_stride": 60}
+    best = bench_train_feed.measure(config, (sampler, sampler), steps=3, depths=[0, 2], repeats=1, threads=1)
+    assert sorted(best) == [0, 2] and all(d > 0 and c > 0 for d, c in best.values())
+    lines = bench_train_feed.table(best, 3).splitlines()
+    assert len(lines) == 3 and lines[1].split()[:2] == ["0", "3"] and lines[1].endswith("1.00x")
+
+
 def test_fuzz_benchmark_runs(capsys):
     assert fuzz_readers.main(["--seconds", "1"]) == 0
     assert "escapes" in capsys.readouterr().out
