@@ -113,7 +113,7 @@ class RefineWeights:
             try:
                 values[name] = kinds[name](value.strip())
             except ValueError:
-                raise RbmInputError(f"refine weights {item!r}: {value.strip()!r} is not a "
+                raise RbmInputError(f"refine weights {item!r}: {value.strip()!r} is not a valid "
                                     f"{kinds[name].__name__}") from None
         weights = cls(**values)
         weights.check()

@@ -78,6 +78,7 @@ def solver_options(args) -> dict:
 
 
 def _weights(text):
+    """The refinement weights of ``--refine-weights`` (None without it: the defaults)."""
     from rbm_addon.refine import RefineWeights
 
     return RefineWeights.parse(text) if text else None
