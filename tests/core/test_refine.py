@@ -285,7 +285,8 @@ def test_weights_parse_from_text_and_refuse_what_they_cannot_be():
     assert isinstance(w.beta_iterations, int) and w.prior_deg == RefineWeights().prior_deg
     assert RefineWeights.parse("") == RefineWeights()
     for bad, message in (("smoothhz=8", "smooth_hz"), ("anatomy", "name=value"),
-                         ("anatomy=four", "not a valid float"), ("beta_iterations=1.5", "not a valid int"), ("plate_sigma=3", "name among"),
-                         ("prior_deg=-1", "positive"), ("loss=square", "cauchy")):
+                         ("anatomy=four", "not a valid float"), ("beta_iterations=1.5", "not a valid int"),
+                         ("plate_sigma=3", "name among"), ("prior_deg=-1", "positive"),
+                         ("loss=square", "cauchy")):
         with pytest.raises(RbmInputError, match=message):
             RefineWeights.parse(bad)
