@@ -6,7 +6,8 @@ Every motion file (``training.motion.load_motion``: mapped onto the open body, 6
 ``--motion`` (default ``../shared/data/motion``); per group (the first folder), for the toes and
 the ankles, left / right: the median local flexion (the x component of the joint's axis-angle,
 degrees) over all the group's frames, the mean distance of a frame's flexion from its file's
-median (the take's own motion), and the spread (standard deviation) of the files' medians.
+median (the take's own motion), and the spread (standard deviation) of the files' medians; and
+the mean angle of the toes' whole local rotation (what toes left at rest would be off by).
 docs/motion_corpus.md shows it before and after the feet were levelled (``to_smpl.level_feet``).
 """
 from __future__ import annotations
@@ -27,8 +28,10 @@ JOINTS = ("left_foot", "right_foot", "left_ankle", "right_ankle")
 
 
 def flexion(motion) -> np.ndarray:
-    """[T, 4] local flexion (degrees) of ``JOINTS``."""
-    return np.degrees(motion.poses[:, [JOINT_NAMES.index(j) for j in JOINTS], 0])
+    """[T, 6] local flexion (degrees) of ``JOINTS``, then the toes' whole local angles (what toes
+    left at rest would be off by)."""
+    local = motion.poses[:, [JOINT_NAMES.index(j) for j in JOINTS]]
+    return np.degrees(np.concatenate([local[..., 0], np.linalg.norm(local[:, :2], axis=-1)], axis=1))
 
 
 def main(argv=None) -> int:
@@ -41,15 +44,16 @@ def main(argv=None) -> int:
         group = os.path.relpath(path, args.motion).split(os.sep)[0]
         groups.setdefault(group, []).append(flexion(load_motion(path, body=body)))
     pair = lambda v: f"{v[0]:+.1f} / {v[1]:+.1f}"  # noqa: E731
-    print("| group | files | toe median | toe about file median | toe file-median spread | ankle median |")
-    print("|---|---|---|---|---|---|")
+    print("| group | files | toe median | toe about file median | toe file-median spread | ankle median "
+          "| toe angle |")
+    print("|---|---|---|---|---|---|---|")
     for group, files in sorted(groups.items()):
         frames = np.concatenate(files)
         about = np.concatenate([np.abs(f - np.median(f, axis=0)) for f in files]).mean(axis=0)
         spread = np.std([np.median(f, axis=0) for f in files], axis=0)
         median = np.median(frames, axis=0)
         print(f"| {group} | {len(files)} | {pair(median[:2])} | {pair(about[:2])} | {pair(spread[:2])} | "
-              f"{pair(median[2:])} |")
+              f"{pair(median[2:4])} | {pair(frames[:, 4:].mean(axis=0))} |")
     return 0
 
 

@@ -231,13 +231,86 @@ def test_feet_are_levelled_where_they_stand_flat(body):
     posed[:, JOINT_NAMES.index("left_foot")] = up
     still = np.zeros((t, 3))
     glob = posed.copy()
-    assert rt.level_feet(glob, still, smpl, 60.0) == ["left_ankle", "left_foot", "right_ankle", "right_foot"]
+    turns = rt.level_feet(glob, still, smpl, 60.0)
+    assert list(turns) == ["left_ankle", "left_foot", "right_ankle", "right_foot"]
+    np.testing.assert_allclose(np.degrees(list(turns.values())), [-10, 20, 0, 0], atol=1e-6)
     np.testing.assert_allclose(glob, np.broadcast_to(np.eye(3), glob.shape), atol=1e-8)
     walking = np.arange(t)[:, None] / 60.0 * np.array([0, 0, 1.4])  # 1.4 m/s
     glob = posed.copy()
-    assert rt.level_feet(glob, walking, smpl, 60.0) == []
+    assert rt.level_feet(glob, walking, smpl, 60.0) == {}
     np.testing.assert_array_equal(glob, posed)
     # flat for 0.4 s only (then lifted 10 cm): too little to level
     lifted = np.where(np.arange(t)[:, None] < 24, 0.0, [0, 0.1, 0])
     glob = posed.copy()
-    assert rt.level_feet(glob, lifted, smpl, 60.0, frames=t) == []
+    assert rt.level_feet(glob, lifted, smpl, 60.0, frames=t) == {}
+
+
+@pytest.mark.parametrize("flexion_deg", [0.0, 30.0, -50.0, 179.0])
+def test_toes_keep_only_their_flexion(body, flexion_deg):
+    """Hand-computed: SMPL's toe bone runs along +z, so a toe flexed by θ about +x after a turn
+    of 15° about the vertical (y) and a twist of 10° about the bone (z) points along
+    Rx(θ) Ry(15°) z, whose angle in the y-z plane is θ exactly: the hinge keeps Rx(θ) and drops
+    the rest. The foot's own rotation (here 40° about y) does not matter: the toe is measured
+    in the foot's frame. Near 0 and near 180° too."""
+    import training.motion.to_smpl as rt
+
+    smpl = rt.smpl_points(body)
+    rot = lambda v: axis_angle_to_matrix(np.radians(np.array(v, dtype=float)))  # noqa: E731
+    foot, local = rot([0, 40, 0]), rot([flexion_deg, 0, 0]) @ rot([0, 15, 0]) @ rot([0, 0, 10])
+    glob = np.broadcast_to(np.eye(3), (2, 24, 3, 3)).copy()
+    for side in ("left", "right"):
+        glob[:, JOINT_NAMES.index(f"{side}_ankle")] = foot
+        glob[:, JOINT_NAMES.index(f"{side}_foot")] = foot @ local
+    rt.hinge_toes(glob, smpl)
+    for side in ("left", "right"):
+        np.testing.assert_allclose(glob[:, JOINT_NAMES.index(f"{side}_foot")],
+                                   np.broadcast_to(foot @ rot([flexion_deg, 0, 0]), (2, 3, 3)), atol=1e-12)
+
+
+def test_turning_feet_turns_only_their_world_rotations():
+    """``turn_feet`` on local poses does what ``level_feet`` does on world rotations: the named
+    joints' world rotations gain the turn on the right, every other joint's is unchanged."""
+    from rbm_addon.body import SMPL_PARENTS
+    from training.motion.to_smpl import turn_feet
+
+    def world(poses):
+        rot, out = axis_angle_to_matrix(poses), np.empty(poses.shape[:2] + (3, 3))
+        for j, p in enumerate(SMPL_PARENTS):
+            out[:, j] = rot[:, j] if p < 0 else out[:, p] @ rot[:, j]
+        return out
+
+    poses = np.random.default_rng(3).normal(scale=0.6, size=(5, 24, 3))
+    turns = {"left_ankle": 0.3, "left_foot": -0.7, "right_foot": 0.2}
+    before, after = world(poses), world(turn_feet(poses, turns))
+    for j, name in enumerate(JOINT_NAMES):
+        turn = axis_angle_to_matrix(np.array([turns.get(name, 0.0), 0, 0]))
+        np.testing.assert_allclose(after[:, j], before[:, j] @ turn, atol=1e-10)
+
+
+def test_feet_that_never_stand_flat_are_levelled_as_their_session(shared_data, tmp_path):
+    """Real HDM05 takes of one actor (one ASF): the squat never stands flat for 0.5 s so
+    ``level_feet`` leaves it; loaded beside a take that does, its feet and toes get that take's
+    turns (the median of the session's levelled takes: here the one), and loaded alone (no
+    levelled take in its session) they stay as mapped."""
+    from training.motion import _level_turns, _load_mapped
+    from training.motion.to_smpl import turn_feet
+
+    folder = os.path.join(shared_data, "motion", "hdm05_amc", "mm")
+    squat, grab = "HDM_mm_squat1Reps_037_120.amc.gz", "HDM_mm_grabHighR_018_120.amc.gz"
+    session, alone = tmp_path / "session", tmp_path / "alone"
+    for target, names in ((session, (squat, grab)), (alone, (squat,))):
+        target.mkdir()
+        for name in names + tuple(f for f in os.listdir(folder) if f.endswith(".asf")):
+            shutil.copy(os.path.join(folder, name), target / name)
+    cache = str(tmp_path / "cache")
+    mapped = _load_mapped(str(session / squat), None, cache, True)
+    assert _level_turns(mapped) == {}
+    turns = _level_turns(_load_mapped(str(session / grab), None, cache, True))
+    assert sorted(turns) == ["left_ankle", "left_foot", "right_ankle", "right_foot"]
+    levelled = load_motion(session / squat, cache_dir=cache)
+    assert levelled.metadata["feet_levelled_by_session"] == "left_ankle,left_foot,right_ankle,right_foot"
+    np.testing.assert_allclose(levelled.poses, turn_feet(mapped.poses, turns), atol=1e-12)
+    toe = JOINT_NAMES.index("left_foot")
+    assert abs(np.degrees(np.median(mapped.poses[:, toe, 0]))) > 30      # the skeleton's convention
+    assert abs(np.degrees(np.median(levelled.poses[:, toe, 0]))) < 20
+    np.testing.assert_allclose(load_motion(alone / squat, cache_dir=cache).poses, mapped.poses, atol=1e-12)

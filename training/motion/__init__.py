@@ -3,13 +3,15 @@
 ``load_motion(path)`` reads BVH (CMU MotionBuilder/3dsMax/DAZ-friendly, CMU with ASF bone names
 and root ``hip``, ACCAD, GPmat), ASF/AMC (CMU, HDM05) and AMASS-style npz, any of them gzipped;
 skeletons are mapped onto the SMPL tree (``to_smpl``) of the open body at 60 Hz and cached as AMASS-style
-npz; ``load_tpose(path)`` gives the T-pose frame a file carries outside its motion, flagged, never
+npz (feet that a take never shows standing flat are then levelled as the other takes of its
+session, :func:`_level_as_session`); ``load_tpose(path)`` gives the T-pose frame a file carries outside its motion, flagged, never
 mixed in. ``performer_of(path)`` names the
 performer, for a split by performer (:func:`split_of`): ``VALIDATION_PERFORMERS`` pick
 checkpoints and ``TEST_PERFORMERS`` only report accuracy; neither is ever trained on.
 """
 from __future__ import annotations
 
+import functools
 import os
 import re
 
@@ -76,6 +78,13 @@ def performer_of(path) -> str:
                         "HDM05 'HDM_<actor>_...', ACCAD '<Performer>_...' or an npz in a per-performer folder")
 
 
+def _performer_or_none(path):
+    try:
+        return performer_of(path)
+    except RbmInputError:
+        return None
+
+
 def split_of(performer: str) -> str:
     """'test', 'val' or 'train': the split a performer id (:func:`performer_of`) belongs to."""
     if performer in TEST_PERFORMERS:
@@ -102,12 +111,9 @@ def load_motion(path, *, body=None, cache_dir=None, use_cache=True) -> SmplMotio
     BVH/AMC are mapped onto SMPL (``to_smpl``) and the result cached under ``cache_dir`` (default ``.cache/motion/``);
     npz files are SMPL already and only resampled (slerp) to 60 Hz.
     """
-    from rbm_addon.body import load_body
-
-    from .amass import read_amass
     from rbm_addon.tracks import resample_motion
 
-    from .cache import cache_path
+    from .amass import read_amass
     from .to_smpl import TARGET_FPS
 
     path = os.fspath(path)
@@ -115,12 +121,68 @@ def load_motion(path, *, body=None, cache_dir=None, use_cache=True) -> SmplMotio
         raise RbmInputError(f"{path}: no such motion file")
     if motion_kind(path) == "npz":
         return resample_motion(read_amass(path, body=body), TARGET_FPS)
+    return _level_as_session(_load_mapped(path, body, cache_dir, use_cache), path, cache_dir, use_cache)
+
+
+def _load_mapped(path, body, cache_dir, use_cache) -> SmplMotion:
+    """The BVH/AMC file as ``to_smpl`` maps it on its own (cached)."""
+    from rbm_addon.body import load_body
+
+    from .amass import read_amass
+    from .cache import cache_path
+
     cached = cache_path(path, cache_dir)
     if use_cache and os.path.isfile(cached):
         motion = read_amass(cached)
     else:
         motion = _convert(path, body or load_body("open"), cache_dir if use_cache else False)[0]
     motion.metadata["source"] = path
+    return motion
+
+
+FOOT_JOINTS = ("left_ankle", "left_foot", "right_ankle", "right_foot")
+
+
+def _level_turns(motion) -> dict:
+    """{joint: turn (rad)} that ``to_smpl.level_feet`` gave the take's feet and toes."""
+    meta = motion.metadata
+    text = meta.get("feet_level_deg", meta.get("source_feet_level_deg", ""))
+    return {k: np.radians(float(v)) for k, v in (item.split(":") for item in text.split(",") if item)}
+
+
+@functools.lru_cache(maxsize=64)
+def _session_turns(folder, dialect, performer, cache_dir, use_cache) -> dict:
+    """{joint: median turn (rad)} of the feet and toes that ``level_feet`` could level in the
+    takes of one session (the BVH/AMC files of ``folder`` with this dialect and performer: one
+    skeleton, so one convention for its feet)."""
+    turns = {}
+    for name in sorted(os.listdir(folder)):
+        path = os.path.join(folder, name)
+        if not any(plain_name(name).endswith(ext) for ext in (".bvh", ".amc")) or _performer_or_none(path) != performer:
+            continue
+        motion = _load_mapped(path, None, cache_dir, use_cache)  # the open body, as the training data
+        if motion.metadata.get("dialect") == dialect:
+            for joint, turn in _level_turns(motion).items():
+                turns.setdefault(joint, []).append(turn)
+    return {joint: float(np.median(v)) for joint, v in turns.items()}
+
+
+def _level_as_session(motion, path, cache_dir, use_cache) -> SmplMotion:
+    """Feet and toes that ``level_feet`` left as mapped (the take never stands flat long enough)
+    turned by the median of their session's levelled takes (docs/motion_corpus.md, ``motion-6``):
+    the turn is the skeleton's convention, the same in every take it recorded."""
+    from .to_smpl import turn_feet
+
+    missing = [j for j in FOOT_JOINTS if j not in _level_turns(motion)]
+    if not missing or motion.num_frames == 0:
+        return motion
+    folder = os.path.dirname(os.path.abspath(path))
+    session = _session_turns(folder, motion.metadata.get("dialect"), performer_of(path), cache_dir,
+                             use_cache)
+    turns = {j: session[j] for j in missing if j in session}
+    if turns:
+        motion.poses = turn_feet(motion.poses, turns)
+        motion.metadata["feet_levelled_by_session"] = ",".join(turns)
     return motion
 
 
@@ -147,6 +209,7 @@ def load_tpose(path, *, body=None, cache_dir=None, use_cache=True):
         tpose = _convert(path, body or load_body("open"), cache_dir if use_cache else False)[1]
     if tpose is not None:
         tpose.metadata.update(source=path, tpose="1")
+        tpose = _level_as_session(tpose, path, cache_dir, use_cache)
     return tpose
 
 

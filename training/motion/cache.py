@@ -13,7 +13,9 @@ from rbm_addon.tracks import SmplMotion
 from .files import plain_name
 
 # Bump when readers or to_smpl change what a source converts to.
-MAPPING_VERSION = "motion-5"  # 4: torso, collars, thighs, upper arms aligned by the joints defined alike; 5: toes levelled
+# 4: torso, collars, thighs, upper arms aligned by the joints defined alike; 5: toes levelled;
+# 6: toes a hinge, feet that never stand flat levelled as their session's
+MAPPING_VERSION = "motion-6"
 # The modules that decide what a source converts to; any edit to them gives new cache keys, so a
 # change nobody remembered to version can never be read back from a stale cache.
 CONVERTING_MODULES = ("__init__.py", "amass.py", "asf_amc.py", "bvh.py", "files.py", "skeletons.py",

@@ -13,8 +13,10 @@ the torso turns as one so that its hip-centre-to-shoulder-centre line lies along
 (:func:`torso_alignment`), and the collars and thighs, which start at a joint the source places
 elsewhere, are aimed frame by frame at the source's upper-arm head and knee (:func:`aim_bones`).
 Thigh/upper-arm and shin/forearm twists are then set from the take's own knee and elbow hinge
-axes (:func:`fix_hinge_twist`), and each foot and toe turned once so that they lie as in SMPL's
-T-pose where the foot stands flat on the floor (:func:`level_feet`). Local rotations are
+axes (:func:`fix_hinge_twist`), each foot and toe turned once so that they lie as in SMPL's
+T-pose where the foot stands flat on the floor (:func:`level_feet`; a take that never stands
+flat is turned as its session's takes, in ``training.motion``), and each toe kept to its flexion
+(:func:`hinge_toes`). Local rotations are
 G_parent^T G_child. Root translation puts
 SMPL's hip-joint centre on the source's, scaled by leg length (SMPL / source). The result is
 resampled to 60 Hz (slerp).
@@ -268,7 +270,7 @@ def fix_hinge_twist(glob, smpl, frames=None) -> list:
     return fixed
 
 
-def level_feet(glob, trans, smpl, fps: float, frames=None) -> list:
+def level_feet(glob, trans, smpl, fps: float, frames=None) -> dict:
     """Turn each foot and toe (in place, every row) about its own lateral axis by one angle per
     take, so that over the frames where the foot stands flat on the floor (ankle and toe joint
     within ``_CONTACT_HEIGHT_M`` of their lowest (5th percentile), both slower than
@@ -278,10 +280,12 @@ def level_feet(glob, trans, smpl, fps: float, frames=None) -> list:
     files, left / right: ACCAD −9 / −11°, CMU ASF +8 / +13°, CMU MotionBuilder +6 / +14°, HDM05
     −14 / −16°; docs/motion_corpus.md),
     a convention no plate can see, whereas a foot standing flat is flat in every dialect. Takes
-    with less than ``_MIN_CONTACT_S`` of such frames keep theirs. Returns the levelled joints."""
+    with less than ``_MIN_CONTACT_S`` of such frames keep theirs (``training.motion`` then turns
+    them as the other takes of their session, :func:`turn_feet`). Returns {levelled joint: its
+    turn about +x (rad)}."""
     take = slice(None, frames)
     world = _world_joints(glob[take], trans[take], smpl)
-    levelled = []
+    levelled = {}
     for side in ("left", "right"):
         flat = np.ones(len(world), dtype=bool)
         for joint in (f"{side}_ankle", f"{side}_foot"):
@@ -292,13 +296,44 @@ def level_feet(glob, trans, smpl, fps: float, frames=None) -> list:
             continue
         for joint, child in ((f"{side}_ankle", f"{side}_foot"), (f"{side}_foot", f"{side}_foot_end")):
             j, bone = JOINT_NAMES.index(joint), _unit(smpl[child] - smpl[joint])
-            rest = np.arctan2(bone[1], np.linalg.norm(bone[[0, 2]]))
+            rest, total = np.arctan2(bone[1], np.linalg.norm(bone[[0, 2]])), 0.0
             for _ in range(3):  # the bone is not quite normal to the axis: a turn changes the pitch by about as much
                 tip = glob[take][flat, j] @ bone
                 pitch = np.arctan2(tip[:, 1], np.linalg.norm(tip[:, [0, 2]], axis=-1))  # > 0: tip up
-                glob[:, j] = glob[:, j] @ _about((1.0, 0, 0), float(np.median(pitch) - rest))  # +x tips +z down
-            levelled.append(joint)
+                turn = float(np.median(pitch) - rest)
+                glob[:, j] = glob[:, j] @ _about((1.0, 0, 0), turn)  # +x tips +z down
+                total += turn
+            levelled[joint] = total
     return levelled
+
+
+def hinge_toes(glob, smpl) -> None:
+    """Keep only each toe's flexion about its foot's lateral axis (+x), in place: the toe joint
+    (SMPL ``*_foot``, the metatarsophalangeal joint) is a hinge, as in biomechanical models
+    (OpenSim's gait models give it one degree of freedom). Its other two components are each
+    source skeleton's convention (where it puts its toe tip: a constant turn about the vertical
+    of ±3-15° whose sign differs between dialects, docs/motion_corpus.md), not motion. The
+    flexion is the angle, in the foot's sagittal (y-z) plane, from the T-pose toe bone to the
+    posed one."""
+    for side in ("left", "right"):
+        a, t = JOINT_NAMES.index(f"{side}_ankle"), JOINT_NAMES.index(f"{side}_foot")
+        bone = _unit(smpl[f"{side}_foot_end"] - smpl[f"{side}_foot"])
+        posed = np.einsum("tba,tbc->tac", glob[:, a], glob[:, t]) @ bone      # toe bone in the foot frame
+        angle = np.arctan2(bone[1] * posed[:, 2] - bone[2] * posed[:, 1], bone[1:] @ posed[:, 1:].T)
+        glob[:, t] = glob[:, a] @ axis_angle_to_matrix(angle[:, None] * np.array([1.0, 0, 0]))
+
+
+def turn_feet(poses, turns: dict) -> np.ndarray:
+    """Local poses [T,24,3] with the named feet and toes turned as :func:`level_feet` turns them
+    ({joint: rad about +x}, applied on the right of the joint's world rotation, so its child's
+    local rotation takes the inverse on the left)."""
+    rot = axis_angle_to_matrix(poses)
+    for name, turn in turns.items():
+        j, turned = JOINT_NAMES.index(name), axis_angle_to_matrix(np.array([turn, 0.0, 0.0]))
+        rot[:, j] = rot[:, j] @ turned
+        for child in (c for c, p in enumerate(SMPL_PARENTS) if p == j):
+            rot[:, child] = turned.T @ rot[:, child]
+    return matrix_to_axis_angle(rot)
 
 
 def leg_length(points) -> float:
@@ -350,9 +385,11 @@ def to_smpl_with_tpose(src: SourceMotion, body, fps: float = TARGET_FPS) -> tupl
     aim_bones(glob, trans, {k: scale * positions[:, v] for k, v in ix.pos.items()}, smpl)
     fixed = fix_hinge_twist(glob, smpl, frames=t)
     levelled = level_feet(glob, trans, smpl, src.fps, frames=t)
+    hinge_toes(glob, smpl)
     poses = np.concatenate([matrix_to_axis_angle(glob[:, :1]), matrix_to_axis_angle(_local(glob))], axis=1)
     meta = {**src.metadata, "dialect": src.dialect, "source_fps": src.fps, "rest_reference": kind,
             "hinge_twist_fixed": ",".join(fixed), "feet_levelled": ",".join(levelled),
+            "feet_level_deg": ",".join(f"{k}:{np.degrees(v):.4f}" for k, v in levelled.items()),
             "translation_scale": scale,
             "metres_per_unit": src.metres_per_unit}
     motion = SmplMotion(betas=np.zeros(10), poses=poses[:t], trans=trans[:t], fps=src.fps, metadata=meta)
