@@ -135,6 +135,10 @@ class RefineWeights:
 
 
 DEFAULT_ITERATIONS = 3
+# After the iterations, frames whose largest joint step in the last one still exceeded
+# POLISH_DEG get up to POLISH_ITERATIONS more, at the final robust scale (docs/refine.md).
+POLISH_ITERATIONS = 2
+POLISH_DEG = 5.0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -555,18 +559,18 @@ def share_frames(fps):
 
 
 def _pose_step(problem, state, shaped, rest, obs, valid, pose, net_quat, pinned, sig, scale,
-               loss, share, take_mean=None):
+               loss, share, take_mean=None, frames=None):
     """One Gauss-Newton step of every frame of a chunk, the Jacobian and the normal matrix shared
     by spans of ≤ ``share`` consecutive frames that see the same plates (docs/refine.md, "Shared
     linearisation"): each span's first frame (its anchor) gives the plates' Jacobians and H (the
     IRLS weights averaged over the span, the priors at the anchor, a hinge's curvature wherever
     the span hits it); every frame keeps its own residuals, weights, rotation-residual map
     J_r⁻¹Rᵀ and prior gradient, so the step of frame t is H_anchor⁻¹ g_t. With ``share`` 1 this
-    is the exact step."""
+    is the exact step. ``frames``: the take frame of each row, where they are not consecutive."""
     m, n, used = len(pose), problem.num_unknowns, problem.used
     r_pos, r_rot = plate_residuals(state, *obs)
     weight = _plate_weights(r_pos, r_rot, valid, sig, scale, loss)              # [m,N]
-    anchors, span, slot = _spans_of(valid, share)
+    anchors, span, slot = _spans_of(valid, share, frames)
     w_span = np.add.reduceat(weight, anchors, axis=0) / np.bincount(span)[:, None]
     # g_t = −J_anchorᵀ W_t r_t, laid out [span, place in span, row] (the solve's right-hand sides):
     # the position rows as they are, the rotation rows through this frame's J_r⁻¹Rᵀ, whose
@@ -593,14 +597,17 @@ def _pose_step(problem, state, shaped, rest, obs, valid, pose, net_quat, pinned,
     return np.linalg.solve(H, rhs)[span, :, slot]
 
 
-def _spans_of(valid, share):
+def _spans_of(valid, share, frames=None):
     """Spans of at most ``share`` consecutive frames that see the same plates (a plate appearing
-    or vanishing starts a new span, so no span's H holds a plate some of its frames lack): the
-    first frame of each span, each frame's span and its place in it."""
+    or vanishing starts a new span, so no span's H holds a plate some of its frames lack; so does
+    a gap in ``frames``, the take frame of each row when not all are refined): the first row of
+    each span, each row's span and its place in it."""
     m = len(valid)
     frame = np.arange(m)
     change = np.ones(m, dtype=bool)
     change[1:] = np.any(valid[1:] != valid[:-1], axis=1)
+    if frames is not None:
+        change[1:] |= np.diff(frames) != 1
     since = frame - np.maximum.accumulate(np.where(change, frame, 0))
     first = change | (since % share == 0)
     anchors = np.nonzero(first)[0]
@@ -689,7 +696,7 @@ def _beta_step(problem, betas, pose, trans, obs, valid, net_quat, pinned, sig, s
 
 
 def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progress=None,
-           binding=None, context=(0, 0), share=None) -> SmplMotion:
+           binding=None, context=(0, 0), share=None, polish=None) -> SmplMotion:
     """Fit ``motion`` (the network's, on ``body``) to every valid plate of ``tracks`` (calibrated
     virtual-RBM tracks of ``layout``, at the motion's fps and frames); returns the refined
     SmplMotion (docs/refine.md). ``weights``: :class:`RefineWeights`; ``iterations``: pose
@@ -697,14 +704,18 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
     ``binding``: ``layout.bind(body)`` to reuse; ``context`` (before, after): that many frames at
     each end are held fixed (already refined neighbours of a block; they still enter the
     temporal term); ``share``: frames per shared linearisation (default :func:`share_frames`
-    of the fps; 1 = every frame its own). ``metadata["refine"]`` holds per-plate residuals (mm, degrees) and weights
-    per frame, and ``metadata["warnings"]`` names plates the fit had to down-weight.
+    of the fps; 1 = every frame its own); ``polish``: the most further iterations for the frames
+    still moving by more than :data:`POLISH_DEG` (default :data:`POLISH_ITERATIONS`; 0 = none).
+    ``metadata["refine"]`` holds per-plate residuals (mm, degrees) and weights per frame,
+    ``metadata["refine_polished"]`` the frames each further iteration refined, and
+    ``metadata["warnings"]`` names plates the fit had to down-weight.
     """
     w = weights or RefineWeights()
     w.check()
     iterations = DEFAULT_ITERATIONS if iterations is None else int(iterations)
-    if iterations < 0:
-        raise RbmInputError(f"refine: iterations must be 0 or more, got {iterations}")
+    polish = POLISH_ITERATIONS if polish is None else int(polish)
+    if iterations < 0 or polish < 0:
+        raise RbmInputError(f"refine: iterations and polish must be 0 or more, got {iterations} and {polish}")
     if abs(tracks.fps - motion.fps) > 1e-6 * motion.fps:
         raise RbmInputError(f"refine: the tracks are at {tracks.fps:g} fps, the motion at "
                             f"{motion.fps:g}; resample the tracks to the motion's rate first")
@@ -728,25 +739,36 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
     net_quat = axis_angle_to_quat(motion.poses)
     beta_after = set(range(min(w.beta_iterations, iterations))) if w.betas > 0 else set()
     share = share_frames(motion.fps) if share is None else int(share)
-    for it in range(iterations if active else 0):
-        scale = w.loss_scale * _anneal(w.loss_anneal, it, iterations)
+    total = iterations + polish if iterations else 0
+    moving, polished = free, []
+    for it in range(total if active else 0):
+        todo = free if it < iterations else moving
+        if it >= iterations:                      # polishing: only the frames still moving
+            if not todo.any():
+                break
+            polished.append(int(todo.sum()))
+        scale = w.loss_scale * _anneal(w.loss_anneal, min(it, iterations - 1), iterations)
         shaped = body.shaped_vertices(betas, problem.binding.ring_ids)[0]
         rest = body.rest_joints(betas)[0]
         new_pose, new_trans = pose.copy(), trans.copy()
         take_mean = pose[free].mean(axis=0)
+        step = np.zeros(frames)
         for s in range(0, frames, CHUNK_FRAMES):
             e = min(frames, s + CHUNK_FRAMES)
-            sel = np.nonzero(free[s:e])[0] + s
+            sel = np.nonzero(todo[s:e])[0] + s
             if len(sel) == 0:
                 continue
             if len(sel) == e - s:
                 sel = slice(s, e)                 # views, not copies
             st = problem.forward(betas, pose[sel], trans[sel])
             delta = _pose_step(problem, st, shaped, rest, (obs_rot[sel], obs_pos[sel]), valid[sel],
-                               pose[sel], net_quat[sel], pinned, sig, scale, w.loss, share, take_mean)
+                               pose[sel], net_quat[sel], pinned, sig, scale, w.loss, share, take_mean,
+                               None if isinstance(sel, slice) else sel)
+            step[sel] = np.linalg.norm(delta[:, 3:].reshape(len(delta), -1, 3), axis=-1).max(axis=1)
             new_pose[sel], new_trans[sel] = _apply_step(pose[sel], trans[sel], delta, active)
-            say((it + e / frames) / (iterations + 1), f"refine: iteration {it + 1}/{iterations}, "
+            say((it + e / frames) / (total + 1), f"refine: iteration {it + 1}/{total}, "
                 f"frame {e}/{frames}")
+        moving = todo & (step > math.radians(POLISH_DEG))
         pose, trans = smooth_motion(new_pose, new_trans, active, motion.fps, w.smooth_hz, free)
         if it in beta_after:
             betas = _beta_step(problem, betas, pose, trans, (obs_rot, obs_pos), valid & free[:, None],
@@ -754,7 +776,8 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
                                w.loss_scale * _anneal(w.loss_anneal, it + 1, iterations), w.loss, w.betas)
     report = _report(problem, betas, pose, trans, (obs_rot, obs_pos), valid, sig, w)
     say(1.0, "refine: done")
-    meta = dict(motion.metadata, refine=report["arrays"], refine_iterations=iterations)
+    meta = dict(motion.metadata, refine=report["arrays"], refine_iterations=iterations,
+                refine_polished=polished)
     meta["warnings"] = list(motion.metadata.get("warnings", [])) + report["warnings"]
     return SmplMotion(betas=betas[:len(motion.betas)] if len(motion.betas) >= _NET_BETAS
                       else betas, poses=pose, trans=trans, fps=motion.fps, gender=motion.gender,
@@ -799,14 +822,14 @@ def _report(problem, betas, pose, trans, obs, valid, sig, w):
 
 
 def refine_solution(motion, tracks, layout, body=None, *, progress=None, weights=None,
-                    iterations=None) -> SmplMotion:
+                    iterations=None, polish=None) -> SmplMotion:
     """:func:`refine` as the solver runs it: on ``body`` (None = the built-in open body), with
     the tracks' plates that ``layout`` names (the others are ignored)."""
     if body is None:
         from .body import load_body
         body = load_body("open")
     return refine(motion, tracks, body, layout, weights=weights, iterations=iterations,
-                  progress=progress)
+                  progress=progress, polish=polish)
 
 
 def plate_residual_arrays(motion) -> dict:
