@@ -1,9 +1,10 @@
 """Refinement speed and accuracy: ``python benchmarks/bench_refine.py [--seconds 60] [--clips 6]
-[--clip-seconds 20] [--iterations 1 2 3 4]``.
+[--clip-seconds 20] [--iterations 1 2 3 4] [--polish 0 2]``.
 
 Speed (one thread: OMP/BLAS threads 1, onnxruntime 1): frames of take per second of
-``rbm_addon.refine.refine`` alone, by iterations and frames per shared linearisation
-(``--share``), on a synthesised take of random smooth motion;
+``rbm_addon.refine.refine`` alone, by iterations, further iterations for the frames still moving
+(``--polish``; the "polished" column: those frames over the take's, in iterations) and frames
+per shared linearisation (``--share``), on a synthesised take of random smooth motion;
 and of the whole ``solver.solve`` (network + refinement at the default iterations) next to the
 network alone.
 
@@ -35,7 +36,7 @@ from benchmarks.targets import target_line  # noqa: E402
 from rbm_addon import solver  # noqa: E402
 from rbm_addon.body import load_body  # noqa: E402
 from rbm_addon.layout import preset  # noqa: E402
-from rbm_addon.refine import refine, share_frames  # noqa: E402
+from rbm_addon.refine import POLISH_ITERATIONS, refine, share_frames  # noqa: E402
 from rbm_addon.rotations import axis_angle_to_quat, quat_multiply, quat_rotate  # noqa: E402
 from rbm_addon.synthesis import synthesize  # noqa: E402
 from rbm_addon.tracks import RigidBodyTracks, SmplMotion  # noqa: E402
@@ -91,8 +92,8 @@ def validation_clips(body, count, seconds):
     return out
 
 
-def _label(iterations, share):
-    return f"refine, {iterations} it., share {share}"
+def _label(iterations, share, polish):
+    return f"refine, {iterations} it. + polish {polish}, share {share}"
 
 
 def main(argv=None):
@@ -101,6 +102,8 @@ def main(argv=None):
     ap.add_argument("--clips", type=int, default=6)
     ap.add_argument("--clip-seconds", type=float, default=20.0)
     ap.add_argument("--iterations", type=int, nargs="+", default=[1, 2, 3, 4])
+    ap.add_argument("--polish", type=int, nargs="+", default=[0, POLISH_ITERATIONS],
+                    help="further iterations for the frames still moving (refine's polish)")
     ap.add_argument("--share", type=int, nargs="+", default=[share_frames(FPS)],
                     help="frames per shared linearisation to compare (1 = every frame its own; "
                          "default: the product's, 1/15 s)")
@@ -115,16 +118,19 @@ def main(argv=None):
     frames = tracks.num_frames
     net = solver.solve(tracks, threads=1, refine=False)
     print(f"\nspeed, one thread, {frames} take frames ({frames / FPS:.0f} s at 60 Hz), layout rbm-all")
-    print(f"{'step':32s} {'s':>8s} {'frames/s':>10s}")
+    print(f"{'step':42s} {'s':>8s} {'frames/s':>10s} {'polished':>9s}")
     for it in args.iterations:
         for share in args.share:
-            sec = best_time(lambda: refine(net, tracks, body, layout, iterations=it, share=share),
-                            args.repeats)
-            print(f"{_label(it, share):32s} {sec:8.2f} {frames / sec:10.0f}")
+            for polish in args.polish:
+                sec = best_time(lambda: refine(net, tracks, body, layout, iterations=it, share=share,
+                                               polish=polish), args.repeats)
+                done = refine(net, tracks, body, layout, iterations=it, share=share, polish=polish)
+                extra = sum(done.metadata["refine_polished"]) / frames
+                print(f"{_label(it, share, polish):42s} {sec:8.2f} {frames / sec:10.0f} {extra:9.2f}")
     sec_net = best_time(lambda: solver.solve(tracks, threads=1, refine=False), args.repeats)
     sec_all = best_time(lambda: solver.solve(tracks, threads=1, body=body), args.repeats)
-    print(f"{'solve, network only':32s} {sec_net:8.2f} {frames / sec_net:10.0f}")
-    print(f"{'solve, network + refine (default)':32s} {sec_all:8.2f} {frames / sec_all:10.0f}")
+    print(f"{'solve, network only':42s} {sec_net:8.2f} {frames / sec_net:10.0f}")
+    print(f"{'solve, network + refine (default)':42s} {sec_all:8.2f} {frames / sec_all:10.0f}")
     if args.skip_accuracy:
         return 0
 
@@ -138,17 +144,18 @@ def main(argv=None):
         rows.setdefault("network alone", []).append(sequence_errors(body, net, truth))
         for it in args.iterations:
             for share in args.share:
-                out = refine(net, plates, body, layout, iterations=it, share=share)
-                rows.setdefault(_label(it, share), []).append(sequence_errors(body, out, truth))
+                for polish in args.polish:
+                    out = refine(net, plates, body, layout, iterations=it, share=share, polish=polish)
+                    rows.setdefault(_label(it, share, polish), []).append(sequence_errors(body, out, truth))
     total = sum(r["frames"] for r in rows["network alone"])
     print(f"\naccuracy, {len(clips)} validation clips ({total} frames at 60 Hz; "
           f"{', '.join(n for n, _ in clips)}), issue-11 plate corruption, same body model (upper bound)")
-    print(f"{'':32s} {'MPJPE mm':>9s} {'PA-MPJPE':>9s} {'MPJAE body':>11s} {'global deg':>11s} "
+    print(f"{'':42s} {'MPJPE mm':>9s} {'PA-MPJPE':>9s} {'MPJAE body':>11s} {'global deg':>11s} "
           f"{'jitter':>8s} {'(truth)':>8s} {'skate mm':>9s} {'(truth)':>8s} {'worst clip':>10s}")
     for label, rs in rows.items():
         s = summarize(rs)
         worst = max(1000 * r["mpjpe_sum"] / r["frames"] for r in rs)
-        print(f"{label:32s} {s['mpjpe_mm']:9.1f} {s['pa_mpjpe_mm']:9.1f} {s['mpjae_body_deg']:11.2f} "
+        print(f"{label:42s} {s['mpjpe_mm']:9.1f} {s['pa_mpjpe_mm']:9.1f} {s['mpjae_body_deg']:11.2f} "
               f"{s['mpjae_global_deg']:11.2f} {s['jitter']:8.0f} {s['jitter_truth']:8.0f} "
               f"{s['foot_skate_mm']:9.2f} {s['foot_skate_truth_mm']:8.2f} {worst:10.1f}")
     return 0
