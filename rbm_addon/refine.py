@@ -464,6 +464,22 @@ def smooth_motion(pose, trans, active, fps, cutoff_hz, free):
     return pose, trans
 
 
+def smooth_correction(pose, trans, new_pose, new_trans, active, fps, cutoff_hz, free):
+    """The temporal step of a polishing iteration: :func:`smooth` of the correction it made (the
+    quaternion and translation differences from ``pose``, ``trans``), so the frames it did not
+    solve keep their smoothed motion but for the spread of their neighbours' corrections."""
+    if not cutoff_hz:
+        return new_pose, new_trans
+    q0 = quat_continuous(axis_angle_to_quat(pose[:, active]), axis=0)
+    q1 = axis_angle_to_quat(new_pose[:, active])
+    q1 = np.where(np.sum(q1 * q0, axis=-1, keepdims=True) < 0, -q1, q1)
+    smoothed = quat_to_axis_angle(quat_normalize(q0 + smooth(q1 - q0, fps, cutoff_hz)))
+    out_pose, out_trans = new_pose.copy(), new_trans.copy()
+    out_pose[np.ix_(np.nonzero(free)[0], active)] = smoothed[free]
+    out_trans[free] = (trans + smooth(new_trans - trans, fps, cutoff_hz))[free]
+    return out_pose, out_trans
+
+
 def _diagonal_blocks(H):
     """The 3×3 diagonal blocks of the joints in H [T,n,n] (after the translation's) as a
     writeable view [T,A,3,3]."""
@@ -769,7 +785,11 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
             say((it + e / frames) / (total + 1), f"refine: iteration {it + 1}/{total}, "
                 f"frame {e}/{frames}")
         moving = todo & (step > math.radians(POLISH_DEG))
-        pose, trans = smooth_motion(new_pose, new_trans, active, motion.fps, w.smooth_hz, free)
+        if it < iterations:
+            pose, trans = smooth_motion(new_pose, new_trans, active, motion.fps, w.smooth_hz, free)
+        else:
+            pose, trans = smooth_correction(pose, trans, new_pose, new_trans, active, motion.fps,
+                                            w.smooth_hz, free)
         if it in beta_after:
             betas = _beta_step(problem, betas, pose, trans, (obs_rot, obs_pos), valid & free[:, None],
                                net_quat, pinned, sig,
