@@ -271,6 +271,29 @@ def test_smoother_keeps_lines_and_removes_jitter():
     assert np.abs(smooth(slow, 60.0, 8.0) - slow).max() < 0.01
 
 
+def test_a_polishing_step_smooths_its_correction_only():
+    """``smooth_correction``: a motion that the step left alone comes back as it was (its own
+    jitter kept, not smoothed again); a correction of 10° on frames 100-109 is smoothed (its
+    edges softened and spread to its neighbours), and frames far from it keep their motion."""
+    from rbm_addon.refine import smooth_correction
+
+    rng = np.random.default_rng(4)
+    pose = 0.3 * np.sin(np.arange(300)[:, None, None] / 20.0 + rng.uniform(0, 6, (1, 24, 3)))
+    pose += rng.normal(size=pose.shape) * 0.01                   # jitter the step must not touch
+    trans = rng.normal(size=(300, 3)) * 0.01
+    active, free = [1, 2, 16], np.ones(300, dtype=bool)
+    same_pose, same_trans = smooth_correction(pose, trans, pose, trans, active, 60.0, 12.0, free)
+    np.testing.assert_allclose(same_pose, pose, atol=1e-12)
+    np.testing.assert_allclose(same_trans, trans, atol=1e-15)
+    kicked = pose.copy()
+    kick = axis_angle_to_quat(np.array([np.radians(10.0), 0, 0]))
+    kicked[100:110, 16] = quat_to_axis_angle(quat_multiply(axis_angle_to_quat(pose[100:110, 16]), kick))
+    out, _ = smooth_correction(pose, trans, kicked, trans, active, 60.0, 12.0, free)
+    moved = np.degrees(geodesic_angle(axis_angle_to_quat(out[:, 16]), axis_angle_to_quat(pose[:, 16])))
+    assert abs(moved[104] - 10.0) < 1.0 and moved[100] < 9.0 and moved[97] > 0.1   # edges smoothed, spread
+    assert moved[:60].max() < 1e-3 and moved[160:].max() < 1e-3       # far frames as they were
+
+
 def test_refine_smooths_noisy_plates(body):
     """Plates with 1 mm / 0.5° white noise: the refined motion's joints jitter far less than a
     per-frame fit's (the temporal step), and stay close to the truth."""
