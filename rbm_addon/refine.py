@@ -136,9 +136,11 @@ class RefineWeights:
 
 DEFAULT_ITERATIONS = 3
 # After the iterations, frames whose largest joint step in the last one still exceeded
-# POLISH_DEG get up to POLISH_ITERATIONS more, at the final robust scale (docs/refine.md).
-POLISH_ITERATIONS = 2
+# POLISH_DEG get up to POLISH_ITERATIONS more, at the final robust scale; at most
+# POLISH_FRACTION of the take's frames (those moving most), which bounds the cost (docs/refine.md).
+POLISH_ITERATIONS = 1
 POLISH_DEG = 5.0
+POLISH_FRACTION = 1 / 3
 
 
 # ---------------------------------------------------------------------------------------------
@@ -613,6 +615,15 @@ def _pose_step(problem, state, shaped, rest, obs, valid, pose, net_quat, pinned,
     return np.linalg.solve(H, rhs)[span, :, slot]
 
 
+def _most_moving(moving, step, cap):
+    """``moving`` [T] cut to the ``cap`` frames with the largest ``step`` when it holds more."""
+    if moving.sum() <= cap:
+        return moving
+    out = np.zeros_like(moving)
+    out[np.argsort(np.where(moving, -step, np.inf), kind="stable")[:cap]] = True
+    return out
+
+
 def _spans_of(valid, share, frames=None):
     """Spans of at most ``share`` consecutive frames that see the same plates (a plate appearing
     or vanishing starts a new span, so no span's H holds a plate some of its frames lack; so does
@@ -721,7 +732,8 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
     each end are held fixed (already refined neighbours of a block; they still enter the
     temporal term); ``share``: frames per shared linearisation (default :func:`share_frames`
     of the fps; 1 = every frame its own); ``polish``: the most further iterations for the frames
-    still moving by more than :data:`POLISH_DEG` (default :data:`POLISH_ITERATIONS`; 0 = none).
+    still moving by more than :data:`POLISH_DEG` (default :data:`POLISH_ITERATIONS`; 0 = none;
+    at most :data:`POLISH_FRACTION` of the frames, those moving most).
     ``metadata["refine"]`` holds per-plate residuals (mm, degrees) and weights per frame,
     ``metadata["refine_polished"]`` the frames each further iteration refined, and
     ``metadata["warnings"]`` names plates the fit had to down-weight.
@@ -784,7 +796,8 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
             new_pose[sel], new_trans[sel] = _apply_step(pose[sel], trans[sel], delta, active)
             say((it + e / frames) / (total + 1), f"refine: iteration {it + 1}/{total}, "
                 f"frame {e}/{frames}")
-        moving = todo & (step > math.radians(POLISH_DEG))
+        moving = _most_moving(todo & (step > math.radians(POLISH_DEG)), step,
+                              int(POLISH_FRACTION * free.sum()))
         if it < iterations:
             pose, trans = smooth_motion(new_pose, new_trans, active, motion.fps, w.smooth_hz, free)
         else:

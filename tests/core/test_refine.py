@@ -189,24 +189,27 @@ def test_a_shared_linearisation_fits_as_well_as_the_per_frame_one(body):
 
 
 def test_polishing_refines_only_the_frames_still_moving(body):
-    """Frames 0-14 start 15° off (per axis) on every plated joint, frames 15-29 at the truth
+    """Frames 0-7 start 15° off (per axis) on every plated joint, frames 8-29 at the truth
     (noise-free plates, no smoothing): after two iterations the far frames still move by more
     than ``POLISH_DEG`` and get the further iterations, the ones at the truth (step 0) do not
-    and come out exactly as without polishing."""
-    from rbm_addon.refine import POLISH_ITERATIONS
+    and come out exactly as without polishing. With every frame far, only ``POLISH_FRACTION``
+    of them are polished."""
+    from rbm_addon.refine import POLISH_FRACTION, POLISH_ITERATIONS
 
     truth, tracks = _take(body)
     far = _perturbed(truth, PINNED, deg=15.0, trans_m=0.0)
-    start = SmplMotion(truth.betas, np.concatenate([far.poses[:15], truth.poses[15:]]), truth.trans, 60.0)
+    start = SmplMotion(truth.betas, np.concatenate([far.poses[:8], truth.poses[8:]]), truth.trans, 60.0)
     plain = refine(start, tracks, body, LAYOUT, weights=FIT, iterations=2, polish=0)
     polished = refine(start, tracks, body, LAYOUT, weights=FIT, iterations=2)
     assert plain.metadata["refine_polished"] == []
     counts = polished.metadata["refine_polished"]
-    assert 1 <= len(counts) <= POLISH_ITERATIONS and 0 < counts[0] <= 15
+    assert 1 <= len(counts) <= POLISH_ITERATIONS and 0 < counts[0] <= 8
     assert all(a >= b for a, b in zip(counts, counts[1:]))
-    np.testing.assert_array_equal(polished.poses[15:], plain.poses[15:])
-    err_plain, err_polished = (_angles(m, truth)[:15][:, PINNED].mean() for m in (plain, polished))
+    np.testing.assert_array_equal(polished.poses[8:], plain.poses[8:])
+    err_plain, err_polished = (_angles(m, truth)[:8][:, PINNED].mean() for m in (plain, polished))
     assert err_plain > 5.0 and err_polished < 0.5 * err_plain
+    everywhere = refine(far, tracks, body, LAYOUT, weights=FIT, iterations=2, polish=3)
+    assert everywhere.metadata["refine_polished"][0] == int(POLISH_FRACTION * 30)
 
 
 def test_an_occluded_plate_changes_nothing_outside_its_chain(body):
