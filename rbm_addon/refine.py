@@ -20,7 +20,9 @@ residuals and gradient), and all runs of a chunk are solved at once (``np.linalg
 iteration. Robustness: IRLS with a Cauchy (or
 Huber) weight per plate and frame, on a scale that shrinks over the iterations. β is updated
 between pose iterations by a Gauss-Newton step on a frame subsample (Jacobian by forward
-differences of the same forward model). Pose-corrective blend shapes (a user's SMPL) are in
+differences of the same forward model). The frames still moving after the iterations (the
+network had them far off) get one more, at most a third of the take's frames, its temporal step
+smoothing only the correction it made. Pose-corrective blend shapes (a user's SMPL) are in
 every residual but not in the Jacobian.
 """
 from __future__ import annotations
