@@ -1,5 +1,5 @@
 """Refinement speed and accuracy: ``python benchmarks/bench_refine.py [--seconds 60] [--clips 6]
-[--clip-seconds 20] [--iterations 1 2 3 4] [--polish 0 2]``.
+[--clip-seconds 20] [--iterations 1 2 3 4] [--polish 0 1]``.
 
 Speed (one thread: OMP/BLAS threads 1, onnxruntime 1): frames of take per second of
 ``rbm_addon.refine.refine`` alone, by iterations, further iterations for the frames still moving
@@ -122,10 +122,10 @@ def main(argv=None):
     for it in args.iterations:
         for share in args.share:
             for polish in args.polish:
-                sec = best_time(lambda: refine(net, tracks, body, layout, iterations=it, share=share,
-                                               polish=polish), args.repeats)
-                done = refine(net, tracks, body, layout, iterations=it, share=share, polish=polish)
-                extra = sum(done.metadata["refine_polished"]) / frames
+                done = []                         # the timed runs' result, for its polished count
+                sec = best_time(lambda: done.append(refine(net, tracks, body, layout, iterations=it,
+                                                           share=share, polish=polish)), args.repeats)
+                extra = sum(done[-1].metadata["refine_polished"]) / frames
                 print(f"{_label(it, share, polish):42s} {sec:8.2f} {frames / sec:10.0f} {extra:9.2f}")
     sec_net = best_time(lambda: solver.solve(tracks, threads=1, refine=False), args.repeats)
     sec_all = best_time(lambda: solver.solve(tracks, threads=1, body=body), args.repeats)

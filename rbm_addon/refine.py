@@ -798,8 +798,9 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
             new_pose[sel], new_trans[sel] = _apply_step(pose[sel], trans[sel], delta, active)
             say((it + e / frames) / (total + 1), f"refine: iteration {it + 1}/{total}, "
                 f"frame {e}/{frames}")
-        moving = _most_moving(todo & (step > math.radians(POLISH_DEG)), step,
-                              int(POLISH_FRACTION * free.sum()))
+        if it + 1 >= iterations:                  # the frames the next (polishing) iteration takes
+            moving = _most_moving(todo & (step > math.radians(POLISH_DEG)), step,
+                                  int(POLISH_FRACTION * free.sum()))
         if it < iterations:
             pose, trans = smooth_motion(new_pose, new_trans, active, motion.fps, w.smooth_hz, free)
         else:

@@ -27,7 +27,7 @@ from training.motion import load_motion  # noqa: E402
 JOINTS = ("left_foot", "right_foot", "left_ankle", "right_ankle")
 
 
-def flexion(motion) -> np.ndarray:
+def foot_angles(motion) -> np.ndarray:
     """[T, 6] local flexion (degrees) of ``JOINTS``, then the toes' whole local angles (what toes
     left at rest would be off by)."""
     local = motion.poses[:, [JOINT_NAMES.index(j) for j in JOINTS]]
@@ -42,7 +42,7 @@ def main(argv=None) -> int:
     groups = {}
     for path in select_files(args.motion, "all"):
         group = os.path.relpath(path, args.motion).split(os.sep)[0]
-        groups.setdefault(group, []).append(flexion(load_motion(path, body=body)))
+        groups.setdefault(group, []).append(foot_angles(load_motion(path, body=body)))
     pair = lambda v: f"{v[0]:+.1f} / {v[1]:+.1f}"  # noqa: E731
     print("| group | files | toe median | toe about file median | toe file-median spread | ankle median "
           "| toe angle |")
