@@ -34,6 +34,7 @@ import numpy as np
 
 from .body import JOINT_NAMES
 from .errors import RbmInputError
+from .gap_fill import fill_unseen, unseen_mask
 from .pose_prior import HINGES as _HINGES
 from .pose_prior import add_prior_terms
 from .rotations import (axis_angle_to_quat, matrix_to_axis_angle, quat_conjugate, quat_continuous,
@@ -48,6 +49,7 @@ BETA_FRAMES = 64
 MAX_STEP_RAD = 1.5   # per joint and iteration: a network 120° off is fixed in 3 iterations
 MAX_STEP_M = 0.2
 _NET_BETAS = 10
+TOES = [JOINT_NAMES.index("left_foot"), JOINT_NAMES.index("right_foot")]   # SMPL's toe joints
 
 
 # σ (mm, degrees, per component) of the plates on each segment, by how far soft tissue moves a
@@ -80,7 +82,9 @@ class RefineWeights:
     knees and elbows; ``anatomy``, each joint group's Gaussian; ``anatomy_within``, a frame's
     deviation from the take's mean; ``smooth_hz``: the temporal step after each iteration, an acceleration-penalised
     smoother (:func:`smooth`) of the fitted joints and the translation, gain ½ at this
-    frequency (0: none); ``betas``: σ of the shape prior (0 keeps β); ``beta_iterations``: β updates.
+    frequency (0: none); ``betas``: σ of the shape prior (0 keeps β); ``beta_iterations``: β updates;
+    ``network_toes``: the share of the network's toe rotation kept (no plate rides on the toes;
+    0, the default, rests them: the network's toes measured further from the truth, docs/refine.md).
     """
 
     position_mm: float = 4.0
@@ -99,6 +103,7 @@ class RefineWeights:
     smooth_hz: float = 12.0
     betas: float = 0.3
     beta_iterations: int = 2
+    network_toes: float = 0.0
 
     @classmethod
     def parse(cls, text: str) -> "RefineWeights":
@@ -124,7 +129,8 @@ class RefineWeights:
     def check(self):
         if self.loss not in ("cauchy", "huber"):
             raise RbmInputError(f"refine: loss {self.loss!r} must be 'cauchy' or 'huber'")
-        may_be_zero = ("beta_iterations", "betas", "smooth_hz", "hinge", "anatomy", "anatomy_within")
+        may_be_zero = ("beta_iterations", "betas", "smooth_hz", "hinge", "anatomy", "anatomy_within",
+                       "network_toes")
         bad = [k for k, v in asdict(self).items()
                if k not in ("loss", "plate_sigma") + may_be_zero
                and not (isinstance(v, (int, float)) and v > 0)]
@@ -771,6 +777,7 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
     share = share_frames(motion.fps) if share is None else int(share)
     total = iterations + polish if iterations else 0
     moving, polished = free, []
+    unseen = unseen_mask(valid, layout) & free[:, None]
     for it in range(total if active else 0):
         todo = free if it < iterations else moving
         if it >= iterations:                      # polishing: only the frames still moving
@@ -806,10 +813,13 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
         else:
             pose, trans = smooth_correction(pose, trans, new_pose, new_trans, active, motion.fps,
                                             w.smooth_hz, free)
+        pose = fill_unseen(pose, unseen)         # gaps: interpolated, and the prior holds them
+        net_quat = np.where(unseen[..., None], axis_angle_to_quat(pose), net_quat)
         if it in beta_after:
             betas = _beta_step(problem, betas, pose, trans, (obs_rot, obs_pos), valid & free[:, None],
                                net_quat, pinned, sig,
                                w.loss_scale * _anneal(w.loss_anneal, it + 1, iterations), w.loss, w.betas)
+    pose[np.ix_(free, TOES)] *= w.network_toes      # the geodesic share of each toe's rotation
     report = _report(problem, betas, pose, trans, (obs_rot, obs_pos), valid, sig, w)
     say(1.0, "refine: done")
     meta = dict(motion.metadata, refine=report["arrays"], refine_iterations=iterations,

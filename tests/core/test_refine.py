@@ -18,7 +18,8 @@ LAYOUT = preset("rbm-all")
 J = {n: i for i, n in enumerate(JOINT_NAMES)}
 # Joints that carry a plate's segment (the plates pin them down), and joints no plate moves.
 PINNED = [J[s.segment] for s in LAYOUT.sites]
-UNPLATED = [J[n] for n in ("left_foot", "right_foot", "left_hand", "right_hand")]
+HANDS, TOES = [J["left_hand"], J["right_hand"]], [J["left_foot"], J["right_foot"]]
+UNPLATED = TOES + HANDS
 # Pure fit: no pull towards the (perturbed) start on the pinned joints, no anatomical prior (the
 # random truth is no anatomical pose), no temporal smoothing, β kept (the start has the true shape).
 # Only the plates and the network prior (= the truth on the joints no plate pins down, held at
@@ -132,7 +133,8 @@ def test_noise_free_plates_recover_the_pose_from_a_perturbed_start(body):
     assert np.abs(out.trans - truth.trans).max() < 1e-3
     free = [j for j in range(24) if j not in PINNED + UNPLATED]    # pelvis, spine, neck, collars
     assert err[:, free].max() < 0.5                                  # left at their prior (= truth)
-    np.testing.assert_array_equal(out.poses[:, UNPLATED], start.poses[:, UNPLATED])
+    np.testing.assert_array_equal(out.poses[:, HANDS], start.poses[:, HANDS])
+    np.testing.assert_array_equal(out.poses[:, TOES], 0.0)          # no plate: rested by default
     report = out.metadata["refine"]
     assert np.nanmax(report["residual_mm"]) < 0.5 and np.nanmax(report["residual_deg"]) < 0.5
     assert out.metadata["warnings"] == []
@@ -212,6 +214,23 @@ def test_polishing_refines_only_the_frames_still_moving(body):
     assert everywhere.metadata["refine_polished"][0] == int(POLISH_FRACTION * 30)
 
 
+def test_the_network_toes_are_kept_by_the_share_asked_for_and_nothing_else_moves(body):
+    """``network_toes`` scales each toe's rotation vector (a geodesic share of the network's
+    rotation, 1 keeps it, 0 rests the toes); the held context frames and every other joint are
+    the same whatever the share."""
+    truth, tracks = _take(body)
+    start = _perturbed(truth, PINNED)
+    runs = {share: refine(start, tracks, body, LAYOUT, weights=RefineWeights(network_toes=share),
+                          iterations=2, context=(3, 0)) for share in (0.0, 0.5, 1.0)}
+    others = [j for j in range(24) if j not in TOES]
+    for share, out in runs.items():
+        np.testing.assert_array_equal(out.poses[:, others], runs[0.0].poses[:, others])
+        np.testing.assert_array_equal(out.poses[:3], start.poses[:3])
+        np.testing.assert_allclose(out.poses[3:, TOES], share * start.poses[3:, TOES], rtol=0, atol=1e-15)
+    half = _angles(runs[0.5], start)[3:, TOES]
+    np.testing.assert_allclose(half, 0.5 * np.degrees(np.linalg.norm(start.poses[3:, TOES], axis=-1)), atol=1e-9)
+
+
 def test_an_occluded_plate_changes_nothing_outside_its_chain(body):
     """The left hand plate hidden in frames 10-19: the frames outside the shared-linearisation
     runs that touch them come out exactly as with it, and in the hidden frames every joint
@@ -234,6 +253,23 @@ def test_an_occluded_plate_changes_nothing_outside_its_chain(body):
                                      axis_angle_to_quat(full.poses[10:20, outside]))).max() < 0.01
     assert np.abs(out.trans - full.trans).max() < 1e-5
     assert np.isnan(out.metadata["refine"]["residual_mm"][10:20, tracks.names.index("l_hand")]).all()
+
+
+def test_a_joint_a_gap_leaves_unseen_is_bridged_from_the_frames_either_side(body):
+    """The hand plate hidden in frames 10-19 and the network's left wrist 30° off everywhere:
+    where the plate is seen the fit corrects the wrist; in the gap nothing sees it, and it is
+    the slerp between the corrected frames 9 and 20 (docs/refine.md, "Gaps"), not the network's."""
+    truth, tracks = _take(body)
+    start = _perturbed(truth, [J["left_wrist"]], deg=30.0, trans_m=0.0)
+    hidden = tracks.valid.copy()
+    hidden[10:20, tracks.names.index("l_hand")] = False
+    occluded = RigidBodyTracks(tracks.names, tracks.fps, tracks.positions, tracks.quaternions, hidden)
+    out = refine(start, occluded, body, LAYOUT, weights=FIT, iterations=6)
+    wrist = J["left_wrist"]
+    assert _angles(start, truth)[:, wrist].min() > 20.0
+    err = _angles(out, truth)[:, wrist]
+    assert err[[9, 20]].max() < 0.5
+    assert err[10:20].max() < 0.5     # the truth's own wrist is 0.23° off the slerp at most
 
 
 def test_partial_capture_fits_what_it_has_and_leaves_the_rest_at_the_prior(body):

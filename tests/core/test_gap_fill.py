@@ -1,0 +1,69 @@
+"""Gap filling (rbm_addon.gap_fill, docs/refine.md "Gaps"): which joint-frames a hidden plate
+leaves unseen, and their slerp between the frames either side, checked by hand near 0 and π."""
+import numpy as np
+import pytest
+
+from rbm_addon.body import JOINT_NAMES
+from rbm_addon.gap_fill import fill_unseen, unseen_mask
+from rbm_addon.layout import preset
+from rbm_addon.rotations import axis_angle_to_quat, geodesic_angle
+
+J = {n: i for i, n in enumerate(JOINT_NAMES)}
+LAYOUT = preset("rbm-all")
+
+
+def _about(axis, degrees):
+    """Axis-angle [T,3] of turns by ``degrees`` [T] about the unit ``axis``."""
+    return np.radians(np.asarray(degrees, dtype=float))[:, None] * np.asarray(axis, dtype=float)
+
+
+def _angle_to(pose, expected):
+    return np.degrees(geodesic_angle(axis_angle_to_quat(pose), axis_angle_to_quat(expected)))
+
+
+@pytest.mark.parametrize("first, last", [(0.0, 0.5), (10.0, 40.0), (170.0, 190.0), (179.0, 181.0)])
+def test_a_gap_is_the_slerp_between_the_frames_either_side(first, last):
+    """About one axis slerp turns the angle linearly in time along the shorter arc; across π the
+    axis-angle vector flips side, which the comparison as rotations does not see."""
+    axis = np.array([1.0, 2.0, -2.0]) / 3.0
+    pose = np.zeros((10, 24, 3))
+    pose[:, J["left_wrist"]] = _about(axis, np.linspace(first, last, 10) + 25.0 * np.sin(np.arange(10)))
+    pose[2, J["left_wrist"]] = _about(axis, [first])[0]
+    pose[7, J["left_wrist"]] = _about(axis, [last])[0]
+    unseen = np.zeros((10, 24), dtype=bool)
+    unseen[3:7, J["left_wrist"]] = True
+    out = fill_unseen(pose, unseen)
+    expected = _about(axis, first + (np.arange(3, 7) - 2) / 5.0 * (last - first))
+    assert _angle_to(out[3:7, J["left_wrist"]], expected).max() < 1e-6
+    keep = ~unseen
+    np.testing.assert_array_equal(out[keep], pose[keep])
+
+
+def test_a_gap_at_either_end_holds_the_one_frame_it_has_and_a_never_seen_joint_is_left():
+    rng = np.random.default_rng(3)
+    pose = rng.normal(size=(12, 24, 3)) * 0.5
+    unseen = np.zeros((12, 24), dtype=bool)
+    unseen[:4, J["head"]] = True              # hidden from the start
+    unseen[9:, J["left_ankle"]] = True        # hidden to the end
+    unseen[:, J["right_wrist"]] = True        # never seen: nothing to fill from
+    out = fill_unseen(pose, unseen)
+    assert _angle_to(out[:4, J["head"]], np.repeat(pose[4:5, J["head"]], 4, axis=0)).max() < 1e-6
+    assert _angle_to(out[9:, J["left_ankle"]], np.repeat(pose[8:9, J["left_ankle"]], 3, axis=0)).max() < 1e-6
+    np.testing.assert_array_equal(out[:, J["right_wrist"]], pose[:, J["right_wrist"]])
+    np.testing.assert_array_equal(out[4:, J["head"]], pose[4:, J["head"]])
+
+
+def test_only_the_joints_no_remaining_plate_sees_are_unseen():
+    """The hand plate hidden: the wrist (nothing below it is plated); the forearm plate hidden:
+    nothing (the hand plate below still moves the elbow); the head plate hidden: neck and head."""
+    valid = np.ones((20, len(LAYOUT)), dtype=bool)
+    valid[5:9, LAYOUT.names.index("l_hand")] = False
+    valid[10:12, LAYOUT.names.index("r_forearm")] = False
+    valid[14:16, LAYOUT.names.index("head")] = False
+    mask = unseen_mask(valid, LAYOUT)
+    expected = np.zeros((20, 24), dtype=bool)
+    expected[5:9, J["left_wrist"]] = True
+    expected[14:16, [J["neck"], J["head"]]] = True
+    np.testing.assert_array_equal(mask, expected)
+    valid[:, LAYOUT.names.index("l_foot")] = False      # a plate the take never has: no gap
+    assert not unseen_mask(valid, LAYOUT)[:, J["left_ankle"]].any()
