@@ -8,7 +8,9 @@ plate, guesses worst exactly there. :func:`fill_unseen` replaces those joint-fra
 spherical interpolation (slerp) between the joint's rotation in the last frame before the gap
 and the first frame after it, where a plate did see it; a gap at an end of the take holds the
 one frame it has. A joint that is never seen (a layout without that plate) is left alone.
-Measurements in docs/refine.md ("Gaps").
+Refinement uses the same bridge for short stretches where every plate that sees a joint is
+there but rejected by the robust loss (:func:`short_runs`). Measurements in docs/refine.md
+("Gaps", "Re-seeding").
 """
 from __future__ import annotations
 
@@ -34,6 +36,12 @@ def _nearest_known(known):
     before = np.maximum.accumulate(np.where(known, frame, -1), axis=0)
     after = np.minimum.accumulate(np.where(known, frame, t)[::-1], axis=0)[::-1]
     return before, after
+
+
+def short_runs(mask, max_frames: int) -> np.ndarray:
+    """``mask`` [T,J] with only the True runs (along time, per column) of at most ``max_frames``."""
+    before, after = _nearest_known(~mask)
+    return mask & (after - before - 1 <= max_frames)
 
 
 def fill_unseen(pose, unseen) -> np.ndarray:

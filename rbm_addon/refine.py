@@ -34,7 +34,7 @@ import numpy as np
 
 from .body import JOINT_NAMES
 from .errors import RbmInputError
-from .gap_fill import fill_unseen, unseen_mask
+from .gap_fill import fill_unseen, short_runs, unseen_mask
 from .pose_prior import HINGES as _HINGES
 from .pose_prior import add_prior_terms
 from .rotations import (axis_angle_to_quat, matrix_to_axis_angle, quat_conjugate, quat_continuous,
@@ -149,6 +149,10 @@ DEFAULT_ITERATIONS = 3
 POLISH_ITERATIONS = 1
 POLISH_DEG = 5.0
 POLISH_FRACTION = 1 / 3
+# Before polishing, a joint every plate seeing it rejects (weight < DOWNWEIGHTED) for at most
+# RESEED_MAX_S is re-seeded from the frames either side and polished (docs/refine.md).
+RESEED_MAX_S = 1.0
+DOWNWEIGHTED = 0.1   # a plate's IRLS weight below this counts as rejected in that frame
 
 
 # ---------------------------------------------------------------------------------------------
@@ -743,7 +747,8 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
     still moving by more than :data:`POLISH_DEG` (default :data:`POLISH_ITERATIONS`; 0 = none;
     at most :data:`POLISH_FRACTION` of the frames, those moving most).
     ``metadata["refine"]`` holds per-plate residuals (mm, degrees) and weights per frame,
-    ``metadata["refine_polished"]`` the frames each further iteration refined, and
+    ``metadata["refine_polished"]`` the frames each further iteration refined,
+    ``metadata["refine_reseeded"]`` the frames re-seeded before it (:func:`_reseed`), and
     ``metadata["warnings"]`` names plates the fit had to down-weight.
     """
     w = weights or RefineWeights()
@@ -776,7 +781,7 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
     beta_after = set(range(min(w.beta_iterations, iterations))) if w.betas > 0 else set()
     share = share_frames(motion.fps) if share is None else int(share)
     total = iterations + polish if iterations else 0
-    moving, polished = free, []
+    moving, polished, reseeded = free, [], 0
     unseen = unseen_mask(valid, layout) & free[:, None]
     for it in range(total if active else 0):
         todo = free if it < iterations else moving
@@ -815,6 +820,13 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
                                             w.smooth_hz, free)
         pose = fill_unseen(pose, unseen)         # gaps: interpolated, and the prior holds them
         net_quat = np.where(unseen[..., None], axis_angle_to_quat(pose), net_quat)
+        if it == iterations - 1 and polish:
+            weight = _take_residuals(problem, betas, pose, trans, (obs_rot, obs_pos), valid, sig, w)[2]
+            pose, net_quat, again = _reseed(pose, net_quat, valid & (weight >= DOWNWEIGHTED), unseen,
+                                            layout, free, int(RESEED_MAX_S * motion.fps))
+            reseeded = int(again.sum())
+            moving = _most_moving(moving | again, np.where(again, np.inf, step),
+                                  int(POLISH_FRACTION * free.sum()))
         if it in beta_after:
             betas = _beta_step(problem, betas, pose, trans, (obs_rot, obs_pos), valid & free[:, None],
                                net_quat, pinned, sig,
@@ -823,25 +835,23 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
     report = _report(problem, betas, pose, trans, (obs_rot, obs_pos), valid, sig, w)
     say(1.0, "refine: done")
     meta = dict(motion.metadata, refine=report["arrays"], refine_iterations=iterations,
-                refine_polished=polished)
+                refine_polished=polished, refine_reseeded=reseeded)
     meta["warnings"] = list(motion.metadata.get("warnings", [])) + report["warnings"]
     return SmplMotion(betas=betas[:len(motion.betas)] if len(motion.betas) >= _NET_BETAS
                       else betas, poses=pose, trans=trans, fps=motion.fps, gender=motion.gender,
                       metadata=meta)
 
 
-DOWNWEIGHTED = 0.1   # a plate's IRLS weight below this counts as rejected in that frame
 WARN_FRACTION = 0.05
 
 
-def _report(problem, betas, pose, trans, obs, valid, sig, w):
-    """Per-plate residuals (mm, degrees) and final weights per frame; warnings for plates the
-    robust loss rejected in more than :data:`WARN_FRACTION` of their valid frames."""
-    layout = problem.layout
-    frames = pose.shape[0]
-    mm = np.full((frames, len(layout)), np.nan)
-    deg = np.full((frames, len(layout)), np.nan)
-    weight = np.zeros((frames, len(layout)))
+def _take_residuals(problem, betas, pose, trans, obs, valid, sig, w):
+    """Each plate's residual (mm, degrees; NaN where not seen) and robust weight at the final
+    scale (0 where not seen), [T,N] each, over the take chunk by chunk."""
+    frames, plates = pose.shape[0], len(problem.layout)
+    mm = np.full((frames, plates), np.nan)
+    deg = np.full((frames, plates), np.nan)
+    weight = np.zeros((frames, plates))
     for s in range(0, frames, CHUNK_FRAMES):
         e = min(frames, s + CHUNK_FRAMES)
         st = problem.forward(betas, pose[s:e], trans[s:e])
@@ -851,6 +861,27 @@ def _report(problem, betas, pose, trans, obs, valid, sig, w):
         mm[s:e] = np.where(v, 1000.0 * dist, np.nan)
         deg[s:e] = np.where(v, np.degrees(ang), np.nan)
         weight[s:e] = _plate_weights(r_pos, r_rot, v, sig, w.loss_scale, w.loss)
+    return mm, deg, weight
+
+
+def _reseed(pose, net_quat, accepted, unseen, layout, free, max_frames):
+    """Joint-frames that no accepted plate sees (``accepted`` [T,N]: valid and not rejected) but a
+    valid one would, in stretches of at most ``max_frames``, re-seeded like a gap
+    (``gap_fill.fill_unseen``) with the network prior moved onto them: (pose, net_quat, the
+    frames [T] re-seeded). Where the network was far off, the fit can settle with the plates
+    that would correct it rejected; from the neighbours' pose the polishing accepts them again."""
+    stretch = short_runs(unseen_mask(accepted, layout) & free[:, None] & ~unseen, max_frames)
+    if not stretch.any():
+        return pose, net_quat, stretch.any(axis=1)
+    pose = fill_unseen(pose, stretch | unseen)
+    return pose, np.where(stretch[..., None], axis_angle_to_quat(pose), net_quat), stretch.any(axis=1)
+
+
+def _report(problem, betas, pose, trans, obs, valid, sig, w):
+    """Per-plate residuals (mm, degrees) and final weights per frame; warnings for plates the
+    robust loss rejected in more than :data:`WARN_FRACTION` of their valid frames."""
+    layout = problem.layout
+    mm, deg, weight = _take_residuals(problem, betas, pose, trans, obs, valid, sig, w)
     warnings = []
     for i, name in enumerate(layout.names):
         v = valid[:, i]

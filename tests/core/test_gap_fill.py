@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from rbm_addon.body import JOINT_NAMES
-from rbm_addon.gap_fill import fill_unseen, unseen_mask
+from rbm_addon.gap_fill import fill_unseen, short_runs, unseen_mask
 from rbm_addon.layout import preset
 from rbm_addon.rotations import axis_angle_to_quat, geodesic_angle
 
@@ -67,3 +67,14 @@ def test_only_the_joints_no_remaining_plate_sees_are_unseen():
     np.testing.assert_array_equal(mask, expected)
     valid[:, LAYOUT.names.index("l_foot")] = False      # a plate the take never has: no gap
     assert not unseen_mask(valid, LAYOUT)[:, J["left_ankle"]].any()
+
+
+def test_short_runs_keep_only_the_runs_no_longer_than_asked():
+    mask = np.zeros((12, 2), dtype=bool)
+    mask[1:3, 0] = mask[5:10, 0] = True        # runs of 2 and 5
+    mask[:4, 1] = mask[11:, 1] = True          # runs touching either end: 4 and 1
+    expected = np.zeros_like(mask)
+    expected[1:3, 0] = expected[11:, 1] = True
+    np.testing.assert_array_equal(short_runs(mask, 3), expected)
+    np.testing.assert_array_equal(short_runs(mask, 5), mask)
+    assert not short_runs(mask, 0).any()

@@ -272,6 +272,28 @@ def test_a_joint_a_gap_leaves_unseen_is_bridged_from_the_frames_either_side(body
     assert err[10:20].max() < 0.5     # the truth's own wrist is 0.23° off the slerp at most
 
 
+def test_a_stretch_the_fit_settled_wrong_is_reseeded_from_its_neighbours(body, monkeypatch):
+    """The network's left shoulder 150° off in frames 12-19 of noise-free plates: three iterations
+    settle there with the arm's plates rejected, and more iterations do not get out (6: still
+    ~90° off); re-seeded from the frames either side before polishing, it comes back (default
+    weights; docs/refine.md, "Re-seeding")."""
+    import rbm_addon.refine as refine_module
+
+    truth, tracks = _take(body, frames=40)
+    start = SmplMotion(truth.betas, truth.poses.copy(), truth.trans.copy(), 60.0)
+    shoulder = J["left_shoulder"]
+    kick = axis_angle_to_quat(np.radians(150.0) * np.array([0.0, 1.0, 0.0]))
+    start.poses[12:20, shoulder] = quat_to_axis_angle(quat_multiply(axis_angle_to_quat(start.poses[12:20, shoulder]), kick))
+    out = refine(start, tracks, body, LAYOUT)
+    assert out.metadata["refine_reseeded"] >= 8
+    assert _angles(out, truth)[12:20, shoulder].mean() < 25.0
+    assert refine(start, tracks, body, LAYOUT, polish=0).metadata["refine_reseeded"] == 0
+    monkeypatch.setattr(refine_module, "RESEED_MAX_S", 0.0)        # no stretch short enough
+    stuck = refine(start, tracks, body, LAYOUT)
+    assert stuck.metadata["refine_reseeded"] == 0
+    assert _angles(stuck, truth)[12:20, shoulder].mean() > 60.0
+
+
 def test_partial_capture_fits_what_it_has_and_leaves_the_rest_at_the_prior(body):
     """Only the head, chest and legs are tracked (the arm plates are absent from the take)."""
     truth, tracks = _take(body)
