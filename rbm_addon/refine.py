@@ -426,12 +426,23 @@ def plate_residuals(state, obs_rot, obs_pos):
     return r_pos, r_rot
 
 
+def _robust_cost(norm, scale, loss):
+    """ρ of a plate's normalised residual norm, whose IRLS weight ρ'(s)/s is :func:`_robust`."""
+    if loss == "cauchy":
+        return 0.5 * scale ** 2 * np.log1p((norm / scale) ** 2)
+    return np.where(norm <= scale, 0.5 * norm ** 2, scale * norm - 0.5 * scale ** 2)
+
+
+def _plate_norms(r_pos, r_rot, sig):
+    """σ-normalised 6-vector norm [T,N] of each plate's residuals."""
+    return np.sqrt(np.sum((r_pos / sig["pos"][:, None]) ** 2, -1)
+                   + np.sum((r_rot / sig["rot"][:, None]) ** 2, -1))
+
+
 def _plate_weights(r_pos, r_rot, valid, sig, scale, loss):
     """Robust weight [T,N] of each plate and frame from its residuals (σ-normalised 6-vector norm);
     0 where the plate is not seen."""
-    norm = np.sqrt(np.sum((r_pos / sig["pos"][:, None]) ** 2, -1)
-                   + np.sum((r_rot / sig["rot"][:, None]) ** 2, -1))
-    return _robust(norm, scale, loss) * valid
+    return _robust(_plate_norms(r_pos, r_rot, sig), scale, loss) * valid
 
 
 def _sigmas(w, layout):
@@ -821,9 +832,8 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
         pose = fill_unseen(pose, unseen)         # gaps: interpolated, and the prior holds them
         net_quat = np.where(unseen[..., None], axis_angle_to_quat(pose), net_quat)
         if it == iterations - 1 and polish:
-            weight = _take_residuals(problem, betas, pose, trans, (obs_rot, obs_pos), valid, sig, w)[2]
-            pose, net_quat, again = _reseed(pose, net_quat, valid & (weight >= DOWNWEIGHTED), unseen,
-                                            layout, free, int(RESEED_MAX_S * motion.fps))
+            pose, net_quat, again = _reseed(problem, betas, pose, trans, (obs_rot, obs_pos), valid, sig,
+                                            w, net_quat, unseen, free, int(RESEED_MAX_S * motion.fps))
             reseeded = int(again.sum())
             moving = _most_moving(moving | again, np.where(again, np.inf, step),
                                   int(POLISH_FRACTION * free.sum()))
@@ -846,12 +856,12 @@ WARN_FRACTION = 0.05
 
 
 def _take_residuals(problem, betas, pose, trans, obs, valid, sig, w):
-    """Each plate's residual (mm, degrees; NaN where not seen) and robust weight at the final
-    scale (0 where not seen), [T,N] each, over the take chunk by chunk."""
+    """Each plate's residual (mm, degrees; NaN where not seen), robust weight and robust cost ρ at
+    the final scale (0 where not seen), [T,N] each, over the take chunk by chunk."""
     frames, plates = pose.shape[0], len(problem.layout)
     mm = np.full((frames, plates), np.nan)
     deg = np.full((frames, plates), np.nan)
-    weight = np.zeros((frames, plates))
+    weight, cost = np.zeros((frames, plates)), np.zeros((frames, plates))
     for s in range(0, frames, CHUNK_FRAMES):
         e = min(frames, s + CHUNK_FRAMES)
         st = problem.forward(betas, pose[s:e], trans[s:e])
@@ -860,28 +870,51 @@ def _take_residuals(problem, betas, pose, trans, obs, valid, sig, w):
         v = valid[s:e]
         mm[s:e] = np.where(v, 1000.0 * dist, np.nan)
         deg[s:e] = np.where(v, np.degrees(ang), np.nan)
-        weight[s:e] = _plate_weights(r_pos, r_rot, v, sig, w.loss_scale, w.loss)
-    return mm, deg, weight
+        norm = _plate_norms(r_pos, r_rot, sig)
+        weight[s:e] = _robust(norm, w.loss_scale, w.loss) * v
+        cost[s:e] = _robust_cost(norm, w.loss_scale, w.loss) * v
+    return mm, deg, weight, cost
 
 
-def _reseed(pose, net_quat, accepted, unseen, layout, free, max_frames):
-    """Joint-frames that no accepted plate sees (``accepted`` [T,N]: valid and not rejected) but a
-    valid one would, in stretches of at most ``max_frames``, re-seeded like a gap
-    (``gap_fill.fill_unseen``) with the network prior moved onto them: (pose, net_quat, the
-    frames [T] re-seeded). Where the network was far off, the fit can settle with the plates
-    that would correct it rejected; from the neighbours' pose the polishing accepts them again."""
-    stretch = short_runs(unseen_mask(accepted, layout) & free[:, None] & ~unseen, max_frames)
-    if not stretch.any():
-        return pose, net_quat, stretch.any(axis=1)
-    pose = fill_unseen(pose, stretch | unseen)
-    return pose, np.where(stretch[..., None], axis_angle_to_quat(pose), net_quat), stretch.any(axis=1)
+def _runs_that_gain(mask, gain):
+    """``mask`` [T,J] with only the True runs (along time, per column) whose frames' ``gain`` [T]
+    sums above zero."""
+    starts = mask & ~np.vstack([np.zeros((1, mask.shape[1]), dtype=bool), mask[:-1]])
+    run = np.cumsum(starts.T.ravel()).reshape(mask.shape[::-1]).T * mask     # 1, 2, ... per run; 0 off
+    total = np.bincount(run.ravel(), weights=np.broadcast_to(gain[:, None], mask.shape).ravel())
+    return mask & (total[run] > 0)
+
+
+def _reseed(problem, betas, pose, trans, obs, valid, sig, w, net_quat, unseen, free, max_frames):
+    """Re-seed the joint-frames that no accepted plate sees (every valid plate that would see the
+    joint weighted below :data:`DOWNWEIGHTED`), in stretches of at most ``max_frames``, like a gap
+    (``gap_fill.fill_unseen``), each stretch only where that seed fits the plates better (a lower
+    robust cost summed over the stretch's frames and their plates); the network prior moves onto
+    them. Returns (pose, net_quat, the frames [T] re-seeded). Where the network was far off, the
+    fit can settle with the plates that would correct it rejected; from the neighbours' pose the
+    polishing accepts them again. A limb that swings fast (arm circles) is no slerp: there the
+    seed fits worse and is not taken."""
+    _, _, weight, cost = _take_residuals(problem, betas, pose, trans, obs, valid, sig, w)
+    accepted = valid & (weight >= DOWNWEIGHTED)
+    stretch = short_runs(unseen_mask(accepted, problem.layout) & free[:, None] & ~unseen, max_frames)
+    rows = np.nonzero(stretch.any(axis=1))[0]
+    if len(rows):
+        seed = fill_unseen(pose, stretch | unseen)
+        seed_cost = _take_residuals(problem, betas, seed[rows], trans[rows], (obs[0][rows], obs[1][rows]),
+                                    valid[rows], sig, w)[3]
+        gain = np.zeros(len(pose))
+        gain[rows] = cost[rows].sum(axis=1) - seed_cost.sum(axis=1)
+        stretch = _runs_that_gain(stretch, gain)
+        pose = np.where(stretch[..., None], seed, pose)
+        net_quat = np.where(stretch[..., None], axis_angle_to_quat(pose), net_quat)
+    return pose, net_quat, stretch.any(axis=1)
 
 
 def _report(problem, betas, pose, trans, obs, valid, sig, w):
     """Per-plate residuals (mm, degrees) and final weights per frame; warnings for plates the
     robust loss rejected in more than :data:`WARN_FRACTION` of their valid frames."""
     layout = problem.layout
-    mm, deg, weight = _take_residuals(problem, betas, pose, trans, obs, valid, sig, w)
+    mm, deg, weight, _ = _take_residuals(problem, betas, pose, trans, obs, valid, sig, w)
     warnings = []
     for i, name in enumerate(layout.names):
         v = valid[:, i]
