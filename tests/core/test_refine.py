@@ -1,6 +1,7 @@
 """Refinement (rbm_addon.refine, docs/refine.md): the analytic Jacobian against finite
 differences, noise-free recovery from a perturbed pose, a mirror-swapped plate, an occluded
-plate, partial captures, fixed context frames, and the temporal smoother."""
+plate and the gap it leaves, re-seeding, the toes, partial captures, fixed context frames, and
+the temporal smoother."""
 import numpy as np
 import pytest
 
@@ -287,7 +288,8 @@ def test_a_stretch_the_fit_settled_wrong_is_reseeded_from_its_neighbours(body, m
     out = refine(start, tracks, body, LAYOUT)
     assert out.metadata["refine_reseeded"] >= 8
     assert _angles(out, truth)[12:20, shoulder].mean() < 25.0
-    assert refine(start, tracks, body, LAYOUT, polish=0).metadata["refine_reseeded"] == 0
+    longer = refine(start, tracks, body, LAYOUT, iterations=6, polish=0)
+    assert longer.metadata["refine_reseeded"] == 0 and _angles(longer, truth)[12:20, shoulder].mean() > 60.0
     monkeypatch.setattr(refine_module, "RESEED_MAX_S", 0.0)        # no stretch short enough
     stuck = refine(start, tracks, body, LAYOUT)
     assert stuck.metadata["refine_reseeded"] == 0
