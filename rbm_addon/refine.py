@@ -22,8 +22,11 @@ Huber) weight per plate and frame, on a scale that shrinks over the iterations. 
 between pose iterations by a Gauss-Newton step on a frame subsample (Jacobian by forward
 differences of the same forward model). The frames still moving after the iterations (the
 network had them far off) get one more, at most a third of the take's frames, its temporal step
-smoothing only the correction it made. Pose-corrective blend shapes (a user's SMPL) are in
-every residual but not in the Jacobian.
+smoothing only the correction it made; before it, short stretches where the fit rejected every
+plate that sees a joint are re-seeded from the frames either side (:func:`_reseed`). A joint
+that a plate gap leaves unseen is bridged from the frames either side after every iteration
+(:mod:`gap_fill`); the toes, which no plate sees, rest (``RefineWeights.network_toes``).
+Pose-corrective blend shapes (a user's SMPL) are in every residual but not in the Jacobian.
 """
 from __future__ import annotations
 
