@@ -832,8 +832,9 @@ def refine(motion, tracks, body, layout, *, weights=None, iterations=None, progr
         else:
             pose, trans = smooth_correction(pose, trans, new_pose, new_trans, active, motion.fps,
                                             w.smooth_hz, free)
-        pose = fill_unseen(pose, unseen)         # gaps: interpolated, and the prior holds them
-        net_quat = np.where(unseen[..., None], axis_angle_to_quat(pose), net_quat)
+        if unseen.any():                          # gaps: interpolated, and the prior holds them
+            pose = fill_unseen(pose, unseen)
+            net_quat[unseen] = axis_angle_to_quat(pose[unseen])
         if it == iterations - 1 and polish:
             pose, net_quat, again = _reseed(problem, betas, pose, trans, (obs_rot, obs_pos), valid, sig,
                                             w, net_quat, unseen, free, int(RESEED_MAX_S * motion.fps))
@@ -909,7 +910,8 @@ def _reseed(problem, betas, pose, trans, obs, valid, sig, w, net_quat, unseen, f
         gain[rows] = cost[rows].sum(axis=1) - seed_cost.sum(axis=1)
         stretch = _runs_that_gain(stretch, gain)
         pose = np.where(stretch[..., None], seed, pose)
-        net_quat = np.where(stretch[..., None], axis_angle_to_quat(pose), net_quat)
+        net_quat = net_quat.copy()
+        net_quat[stretch] = axis_angle_to_quat(pose[stretch])
     return pose, net_quat, stretch.any(axis=1)
 
 
