@@ -9,8 +9,9 @@ spherical interpolation (slerp) between the joint's rotation in the last frame b
 and the first frame after it, where a plate did see it; a gap at an end of the take holds the
 one frame it has. A joint that is never seen (a layout without that plate) is left alone.
 Refinement uses the same bridge for short stretches where every plate that sees a joint is
-there but rejected by the robust loss (:func:`short_runs`). Measurements in docs/refine.md
-("Gaps", "Re-seeding").
+there but rejected by the robust loss (:func:`short_runs`), keeping a stretch only where it fits
+the plates better (:func:`runs_that_gain`). Measurements in docs/refine.md ("Gaps",
+"Re-seeding").
 """
 from __future__ import annotations
 
@@ -42,6 +43,15 @@ def short_runs(mask, max_frames: int) -> np.ndarray:
     """``mask`` [T,J] with only the True runs (along time, per column) of at most ``max_frames``."""
     before, after = _nearest_known(~mask)
     return mask & (after - before - 1 <= max_frames)
+
+
+def runs_that_gain(mask, gain) -> np.ndarray:
+    """``mask`` [T,J] with only the True runs (along time, per column) whose frames' ``gain`` [T]
+    sums above zero."""
+    starts = mask & ~np.vstack([np.zeros((1, mask.shape[1]), dtype=bool), mask[:-1]])
+    run = np.cumsum(starts.T.ravel()).reshape(mask.shape[::-1]).T * mask     # 1, 2, ... per run; 0 off
+    total = np.bincount(run.ravel(), weights=np.broadcast_to(gain[:, None], mask.shape).ravel())
+    return mask & (total[run] > 0)
 
 
 def fill_unseen(pose, unseen) -> np.ndarray:

@@ -37,7 +37,7 @@ import numpy as np
 
 from .body import JOINT_NAMES
 from .errors import RbmInputError
-from .gap_fill import fill_unseen, short_runs, unseen_mask
+from .gap_fill import fill_unseen, runs_that_gain, short_runs, unseen_mask
 from .pose_prior import HINGES as _HINGES
 from .pose_prior import add_prior_terms
 from .rotations import (axis_angle_to_quat, matrix_to_axis_angle, quat_conjugate, quat_continuous,
@@ -880,15 +880,6 @@ def _take_residuals(problem, betas, pose, trans, obs, valid, sig, w):
     return mm, deg, weight, cost
 
 
-def _runs_that_gain(mask, gain):
-    """``mask`` [T,J] with only the True runs (along time, per column) whose frames' ``gain`` [T]
-    sums above zero."""
-    starts = mask & ~np.vstack([np.zeros((1, mask.shape[1]), dtype=bool), mask[:-1]])
-    run = np.cumsum(starts.T.ravel()).reshape(mask.shape[::-1]).T * mask     # 1, 2, ... per run; 0 off
-    total = np.bincount(run.ravel(), weights=np.broadcast_to(gain[:, None], mask.shape).ravel())
-    return mask & (total[run] > 0)
-
-
 def _reseed(problem, betas, pose, trans, obs, valid, sig, w, net_quat, unseen, free, max_frames):
     """Re-seed the joint-frames that no accepted plate sees (every valid plate that would see the
     joint weighted below :data:`DOWNWEIGHTED`), in stretches of at most ``max_frames``, like a gap
@@ -908,7 +899,7 @@ def _reseed(problem, betas, pose, trans, obs, valid, sig, w, net_quat, unseen, f
                                     valid[rows], sig, w)[3]
         gain = np.zeros(len(pose))
         gain[rows] = cost[rows].sum(axis=1) - seed_cost.sum(axis=1)
-        stretch = _runs_that_gain(stretch, gain)
+        stretch = runs_that_gain(stretch, gain)
         pose = np.where(stretch[..., None], seed, pose)
         net_quat = net_quat.copy()
         net_quat[stretch] = axis_angle_to_quat(pose[stretch])

@@ -1,10 +1,11 @@
-"""Gap filling (rbm_addon.gap_fill, docs/refine.md "Gaps"): which joint-frames a hidden plate
-leaves unseen, and their slerp between the frames either side, checked by hand near 0 and π."""
+"""Gap filling (rbm_addon.gap_fill, docs/refine.md "Gaps", "Re-seeding"): which joint-frames a
+hidden plate leaves unseen, their slerp between the frames either side, checked by hand near 0
+and π, and the run masks re-seeding uses."""
 import numpy as np
 import pytest
 
 from rbm_addon.body import JOINT_NAMES
-from rbm_addon.gap_fill import fill_unseen, short_runs, unseen_mask
+from rbm_addon.gap_fill import fill_unseen, runs_that_gain, short_runs, unseen_mask
 from rbm_addon.layout import preset
 from rbm_addon.rotations import axis_angle_to_quat, geodesic_angle
 
@@ -78,3 +79,15 @@ def test_short_runs_keep_only_the_runs_no_longer_than_asked():
     np.testing.assert_array_equal(short_runs(mask, 3), expected)
     np.testing.assert_array_equal(short_runs(mask, 5), mask)
     assert not short_runs(mask, 0).any()
+
+
+def test_a_reseeded_stretch_is_kept_only_where_it_fits_the_plates_better():
+    """Per joint column, a run of the mask survives when its frames' gains sum above zero."""
+    mask = np.zeros((8, 2), dtype=bool)
+    mask[1:4, 0] = mask[5:7, 0] = True        # runs over frames 1-3 (gain +1) and 5-6 (gain -1)
+    mask[2:6, 1] = True                        # one run over frames 2-5: gain 2 - 3 + 0 + 2 = +1
+    gain = np.array([9.0, 2.0, 2.0, -3.0, 0.0, 2.0, -3.0, 9.0])
+    expected = mask.copy()
+    expected[5:7, 0] = False
+    np.testing.assert_array_equal(runs_that_gain(mask, gain), expected)
+    np.testing.assert_array_equal(runs_that_gain(mask, -gain)[:, 1], False)

@@ -296,20 +296,6 @@ def test_a_stretch_the_fit_settled_wrong_is_reseeded_from_its_neighbours(body, m
     assert _angles(stuck, truth)[12:20, shoulder].mean() > 60.0
 
 
-def test_a_reseeded_stretch_is_kept_only_where_it_fits_the_plates_better():
-    """Per joint column, a run of the mask survives when its frames' gains sum above zero."""
-    from rbm_addon.refine import _runs_that_gain
-
-    mask = np.zeros((8, 2), dtype=bool)
-    mask[1:4, 0] = mask[5:7, 0] = True        # runs over frames 1-3 (gain +1) and 5-6 (gain -1)
-    mask[2:6, 1] = True                        # one run over frames 2-5: gain 2 - 3 + 0 + 2 = +1
-    gain = np.array([9.0, 2.0, 2.0, -3.0, 0.0, 2.0, -3.0, 9.0])
-    expected = mask.copy()
-    expected[5:7, 0] = False
-    np.testing.assert_array_equal(_runs_that_gain(mask, gain), expected)
-    np.testing.assert_array_equal(_runs_that_gain(mask, -gain)[:, 1], False)
-
-
 def test_partial_capture_fits_what_it_has_and_leaves_the_rest_at_the_prior(body):
     """Only the head, chest and legs are tracked (the arm plates are absent from the take)."""
     truth, tracks = _take(body)
